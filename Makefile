@@ -1,0 +1,35 @@
+PY ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+
+.PHONY: demo test lint format bench clean
+
+# One virtual environment for everything; re-installed when pyproject.toml changes.
+$(VENV)/.installed: pyproject.toml
+	@command -v $(PY) >/dev/null 2>&1 || { echo "error: $(PY) not found; install Python 3.11 or run 'make PY=python3 ...'" >&2; exit 2; }
+	$(PY) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -e ".[dev]"
+	touch $@
+
+$(VENV): $(VENV)/.installed
+
+demo: $(VENV)
+	$(BIN)/python -m stackrl.experiments.demo --out runs/demo
+
+lint: $(VENV)
+	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff format --check src tests benchmarks
+
+format: $(VENV)
+	$(BIN)/ruff format src tests benchmarks
+	$(BIN)/ruff check --fix src tests benchmarks
+
+test: $(VENV) lint
+	$(BIN)/python -m pytest
+
+bench: $(VENV)
+	$(BIN)/python benchmarks/sps.py
+
+clean:
+	rm -rf $(VENV) runs build *.egg-info src/*.egg-info

@@ -1,0 +1,1 @@
+"""Pure functions: networks, losses and backups, the Stackelberg actor direction, solvers."""

@@ -1,0 +1,339 @@
+"""The Stackelberg actor direction (paper Eq. 2 / Eq. 7; DESIGN.md §2).
+
+    D = ∇θJ + sign · K1 (K2 + damping·I)^-1 ∇wJ
+
+with ``J(θ, w) = mean_i Q_w(s_i, π_θ(s_i))`` and the follower loss as the leader sees it,
+``L(θ, w) = mean_i (Q_w(s_i, π_θ(s_i)) - y_i)^2`` (``y_i`` fixed). ``sign = -1`` is the
+equations; the paper's Appendix I listing adds the term (``sign = +1``).
+
+``curvature`` picks ``K1``/``K2``:
+
+* ``"none"``: ``D = ∇θJ`` (DDPG, TD3).
+* ``"hessian"``: exact second derivatives of ``L`` (SDDPG, STD3; Eqs. 5-6).
+* ``"gauss-newton"``: Proposition 1 with the residual terms dropped. With per-sample
+  gradients ``g_i = ∇w Q_i``, ``h_i = ∇θ Q_i`` the ``"per-sample"`` estimator is
+  ``K1 = (2/B) Σ h_i g_iᵀ``, ``K2 = (2/B) Σ g_i g_iᵀ``; ``"batch-mean"`` (the listing) is
+  ``K1 = 2 ∇θJ ∇wJᵀ``, ``K2 = 2 ∇wJ ∇wJᵀ``.
+
+Both Gauss-Newton estimators are ``K2 = s·GᵀG``, ``K1 = s·HᵀG`` for a row matrix ``G``
+(``R x |w|``) and ``H`` (``R x |θ|``): per-sample rows ``g_i, h_i`` with ``s = 2/B``, or the
+single row ``∇wJ, ∇θJ`` with ``s = 2``; and ``∇wJ = Gᵀu`` with ``u = 1/B`` (per-sample) or
+``u = 1``. One implementation serves both.
+
+``solver`` picks how ``(K2 + λI)^-1 ∇wJ`` is formed: ``"exact"`` (dense; for Gauss-Newton
+with ``R < |w|`` through the ``R x R`` system ``(λI + s·GGᵀ)``, by the push-through identity
+``(λI + sGᵀG)^-1 Gᵀu = Gᵀ(λI + sGGᵀ)^-1 u``), ``"block"`` (block diagonal of ``K2`` with blocks
+of ``block_size`` consecutive entries inside each parameter array, flattened row-major), or
+``"cg"`` (``cg_iters`` conjugate-gradient steps from zero, matrix-free).
+
+No ``|w| x |w|`` matrix is formed except by ``"exact"`` (when ``R >= |w|`` or for the Hessian)
+and by ``"block"`` on the Hessian.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.flatten_util import ravel_pytree
+
+from stackrl.core.solvers import block_diagonal_solve, conjugate_gradient, dense_solve
+
+CURVATURES = ("none", "hessian", "gauss-newton")
+SOLVERS = ("exact", "block", "cg")
+ESTIMATORS = ("per-sample", "batch-mean")
+
+PyTree = Any
+QFn = Callable[[PyTree, jax.Array, jax.Array], jax.Array]
+PiFn = Callable[[PyTree, jax.Array], jax.Array]
+
+
+class DirectionInfo(NamedTuple):
+    """What the direction computation saw besides ``D``."""
+
+    grad_theta_j: PyTree  # ∇θJ, shaped like θ
+    cg_residual: jax.Array  # relative residual of the last CG iterate; NaN without CG
+
+
+def validate_direction_options(
+    curvature: str,
+    solver: str,
+    block_size: int,
+    cg_iters: int,
+    damping: float,
+    estimator: str,
+    sign: float,
+) -> None:
+    """Raise ``ValueError`` naming the field and what is allowed."""
+    if curvature not in CURVATURES:
+        raise ValueError(f"curvature={curvature!r} is not allowed; choose one of {CURVATURES}")
+    if solver not in SOLVERS:
+        raise ValueError(f"solver={solver!r} is not allowed; choose one of {SOLVERS}")
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"estimator={estimator!r} is not allowed; choose one of {ESTIMATORS}")
+    if estimator == "batch-mean" and curvature != "gauss-newton":
+        raise ValueError(
+            f"estimator='batch-mean' is only defined with curvature='gauss-newton' "
+            f"(got curvature={curvature!r}); use estimator='per-sample'"
+        )
+    if isinstance(block_size, bool) or not isinstance(block_size, int) or block_size < 1:
+        raise ValueError(f"block_size={block_size!r} is not allowed; it must be an integer >= 1")
+    if isinstance(cg_iters, bool) or not isinstance(cg_iters, int) or cg_iters < 1:
+        raise ValueError(f"cg_iters={cg_iters!r} is not allowed; it must be an integer >= 1")
+    if not isinstance(damping, int | float) or not math.isfinite(damping) or damping < 0:
+        raise ValueError(f"damping={damping!r} is not allowed; it must be a finite number >= 0")
+    if not isinstance(sign, int | float) or not math.isfinite(sign):
+        raise ValueError(f"sign={sign!r} is not allowed; it must be a finite number (-1 or +1)")
+
+
+def leaf_layout(tree: PyTree) -> list[tuple[int, int]]:
+    """``(offset, size)`` of each leaf inside ``ravel_pytree(tree)``."""
+    layout, offset = [], 0
+    for leaf in jax.tree_util.tree_leaves(tree):
+        layout.append((offset, int(leaf.size)))
+        offset += int(leaf.size)
+    return layout
+
+
+def _pad_blocks(n: int, o: int) -> tuple[int, int]:
+    nb = -(-n // o)
+    return nb, nb * o - n
+
+
+def _padding_identity(n: int, o: int, dtype) -> jax.Array:
+    """``(nb, o, o)`` identity on the padded tail of the last block, zero elsewhere."""
+    nb, pad = _pad_blocks(n, o)
+    mask = (jnp.arange(nb * o) >= n).astype(dtype).reshape(nb, o)
+    return mask[:, :, None] * jnp.eye(o, dtype=dtype)
+
+
+def block_solve_from_rows(
+    rows: jax.Array,
+    scale: float,
+    damping: float,
+    b: jax.Array,
+    block_size: int,
+    layout: list[tuple[int, int]],
+) -> jax.Array:
+    """Solve ``(blockdiag(s·GᵀG) + λI) x = b`` with ``G = rows`` of shape ``(R, |w|)``."""
+    out = []
+    for offset, n in layout:
+        g = rows[:, offset : offset + n]
+        b_leaf = b[offset : offset + n]
+        o = min(block_size, n)
+        if o == 1:
+            out.append(b_leaf / (scale * jnp.sum(g * g, axis=0) + damping))
+            continue
+        nb, pad = _pad_blocks(n, o)
+        gp = jnp.pad(g, ((0, 0), (0, pad))).reshape(g.shape[0], nb, o)
+        blocks = scale * jnp.einsum("rbi,rbj->bij", gp, gp)
+        blocks = blocks + damping * jnp.eye(o, dtype=b.dtype) + _padding_identity(n, o, b.dtype)
+        x = block_diagonal_solve(blocks, jnp.pad(b_leaf, (0, pad)).reshape(nb, o))
+        out.append(x.reshape(-1)[:n])
+    return jnp.concatenate(out)
+
+
+def block_solve_from_matrix(
+    matrix: jax.Array,
+    damping: float,
+    b: jax.Array,
+    block_size: int,
+    layout: list[tuple[int, int]],
+) -> jax.Array:
+    """Solve ``(blockdiag(matrix) + λI) x = b``; blocks as in :func:`block_solve_from_rows`."""
+    out = []
+    for offset, n in layout:
+        m = matrix[offset : offset + n, offset : offset + n]
+        b_leaf = b[offset : offset + n]
+        o = min(block_size, n)
+        nb, pad = _pad_blocks(n, o)
+        mp = jnp.pad(m, ((0, pad), (0, pad))).reshape(nb, o, nb, o)
+        idx = jnp.arange(nb)
+        blocks = mp[idx, :, idx, :]
+        blocks = blocks + damping * jnp.eye(o, dtype=b.dtype) + _padding_identity(n, o, b.dtype)
+        x = block_diagonal_solve(blocks, jnp.pad(b_leaf, (0, pad)).reshape(nb, o))
+        out.append(x.reshape(-1)[:n])
+    return jnp.concatenate(out)
+
+
+def actor_direction_and_info(
+    q_fn: QFn,
+    pi_fn: PiFn,
+    theta: PyTree,
+    w: PyTree,
+    obs: jax.Array,
+    targets: jax.Array,
+    *,
+    curvature: str = "gauss-newton",
+    solver: str = "block",
+    block_size: int = 1,
+    cg_iters: int = 5,
+    damping: float = 1e-5,
+    estimator: str = "per-sample",
+    sign: float = -1.0,
+) -> tuple[PyTree, DirectionInfo]:
+    """:func:`actor_direction` plus :class:`DirectionInfo` (``∇θJ`` and the CG residual)."""
+    validate_direction_options(curvature, solver, block_size, cg_iters, damping, estimator, sign)
+
+    theta_flat, unravel_theta = ravel_pytree(theta)
+    w_flat, unravel_w = ravel_pytree(w)
+    dtype = theta_flat.dtype
+    n_w = w_flat.shape[0]
+    batch = obs.shape[0]
+
+    def q_values(th_flat, wf):
+        """``Q_w(s_i, π_θ(s_i))`` for the batch, shape ``(B,)``."""
+        th = unravel_theta(th_flat)
+        return q_fn(unravel_w(wf), obs, pi_fn(th, obs))
+
+    def objective_j(th_flat, wf):
+        return jnp.mean(q_values(th_flat, wf))
+
+    grad_theta_j, grad_w_j = jax.grad(objective_j, argnums=(0, 1))(theta_flat, w_flat)
+    nan = jnp.array(jnp.nan, dtype)
+    if curvature == "none":
+        return unravel_theta(grad_theta_j), DirectionInfo(unravel_theta(grad_theta_j), nan)
+
+    cg_residual = nan
+    if curvature == "hessian":
+
+        def loss_l(th_flat, wf):
+            return jnp.mean((q_values(th_flat, wf) - targets) ** 2)
+
+        grad_w_l = jax.grad(loss_l, argnums=1)
+
+        def k1_times(x):
+            # K1 x = ∇θ <∇wL(θ, w), x>: one reverse pass through a gradient.
+            return jax.grad(lambda th: jnp.vdot(grad_w_l(th, w_flat), x))(theta_flat)
+
+        if solver == "cg":
+            _, hvp = jax.linearize(lambda wf: grad_w_l(theta_flat, wf), w_flat)
+            x, cg_residual = conjugate_gradient(
+                lambda v: hvp(v) + damping * v, grad_w_j, cg_iters
+            )
+        else:
+            hessian = jax.hessian(loss_l, argnums=1)(theta_flat, w_flat)
+            if solver == "exact":
+                x = dense_solve(hessian + damping * jnp.eye(n_w, dtype=dtype), grad_w_j)
+            else:
+                x = block_solve_from_matrix(hessian, damping, grad_w_j, block_size, leaf_layout(w))
+        correction = k1_times(x)
+    else:  # gauss-newton
+        if estimator == "per-sample":
+            scale = 2.0 / batch
+            u = jnp.full((batch,), 1.0 / batch, dtype)
+            _, g_times = jax.linearize(lambda wf: q_values(theta_flat, wf), w_flat)
+            _, gt_times_fn = jax.vjp(lambda wf: q_values(theta_flat, wf), w_flat)
+            _, ht_times_fn = jax.vjp(lambda th: q_values(th, w_flat), theta_flat)
+
+            def gt_times(r):
+                return gt_times_fn(r)[0]
+
+            def ht_times(r):
+                return ht_times_fn(r)[0]
+
+            def g_rows():
+                return jax.jacrev(lambda wf: q_values(theta_flat, wf))(w_flat)
+
+            n_rows = batch
+        else:  # batch-mean: the single row ∇wJ / ∇θJ
+            scale = 2.0
+            u = jnp.ones((1,), dtype)
+
+            def g_times(v):
+                return jnp.vdot(grad_w_j, v)[None]
+
+            def gt_times(r):
+                return r[0] * grad_w_j
+
+            def ht_times(r):
+                return r[0] * grad_theta_j
+
+            def g_rows():
+                return grad_w_j[None, :]
+
+            n_rows = 1
+
+        if solver == "exact" and n_rows < n_w:
+            # K1 (λI + sGᵀG)^-1 Gᵀu = s Hᵀ (GGᵀ) (λI + sGGᵀ)^-1 u: an R x R system.
+            rows = g_rows()
+            gram = rows @ rows.T
+            z = dense_solve(damping * jnp.eye(n_rows, dtype=dtype) + scale * gram, u)
+            correction = scale * ht_times(gram @ z)
+        else:
+            if solver == "exact":
+                rows = g_rows()
+                k2 = scale * rows.T @ rows + damping * jnp.eye(n_w, dtype=dtype)
+                x = dense_solve(k2, grad_w_j)
+            elif solver == "block":
+                x = block_solve_from_rows(
+                    g_rows(), scale, damping, grad_w_j, block_size, leaf_layout(w)
+                )
+            else:
+                x, cg_residual = conjugate_gradient(
+                    lambda v: scale * gt_times(g_times(v)) + damping * v, grad_w_j, cg_iters
+                )
+            correction = scale * ht_times(g_times(x))
+
+    direction = grad_theta_j + sign * correction
+    return unravel_theta(direction), DirectionInfo(unravel_theta(grad_theta_j), cg_residual)
+
+
+def actor_direction(
+    q_fn: QFn,
+    pi_fn: PiFn,
+    theta: PyTree,
+    w: PyTree,
+    obs: jax.Array,
+    targets: jax.Array,
+    *,
+    curvature: str = "gauss-newton",
+    solver: str = "block",
+    block_size: int = 1,
+    cg_iters: int = 5,
+    damping: float = 1e-5,
+    estimator: str = "per-sample",
+    sign: float = -1.0,
+) -> PyTree:
+    """The actor's ascent direction ``D = ∇θJ + sign · K1 (K2 + damping·I)^-1 ∇wJ``.
+
+    Args:
+        q_fn: ``q_fn(w, obs, act) -> (B,)``, the critic (TD3 family: Q1).
+        pi_fn: ``pi_fn(theta, obs) -> (B, act_dim)``, the actor.
+        theta, w: actor and critic parameters, any pytrees of arrays.
+        obs: ``(B, obs_dim)`` states of the batch.
+        targets: ``(B,)`` fixed critic backups ``y_i`` (stop-gradient).
+        curvature: ``"none" | "hessian" | "gauss-newton"``.
+        solver: ``"exact" | "block" | "cg"``.
+        block_size: block diagonal size ``o`` (``1`` is the diagonal).
+        cg_iters: conjugate-gradient iterations.
+        damping: ``λ >= 0`` added to ``K2``.
+        estimator: ``"per-sample"`` (Prop. 1) or ``"batch-mean"`` (App. I listing;
+            Gauss-Newton only).
+        sign: ``-1`` as Eq. 7 writes it, ``+1`` as the listing computes it.
+
+    Returns:
+        A pytree shaped like ``theta``. Feed ``-D`` to a minimizing optimizer.
+
+    Raises:
+        ValueError: an option is not one of the allowed values or combinations.
+    """
+    direction, _ = actor_direction_and_info(
+        q_fn,
+        pi_fn,
+        theta,
+        w,
+        obs,
+        targets,
+        curvature=curvature,
+        solver=solver,
+        block_size=block_size,
+        cg_iters=cg_iters,
+        damping=damping,
+        estimator=estimator,
+        sign=sign,
+    )
+    return direction

@@ -1,0 +1,48 @@
+"""Random tiny actor/critic problems as plain pytrees (not Flax), float64 or float32."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+
+def mlp_params(key, sizes, dtype):
+    params = []
+    for fan_in, fan_out in zip(sizes[:-1], sizes[1:], strict=True):
+        key, k1, k2 = jax.random.split(key, 3)
+        params.append(
+            {
+                "w": jax.random.normal(k1, (fan_in, fan_out), dtype) / jnp.sqrt(fan_in),
+                "b": 0.1 * jax.random.normal(k2, (fan_out,), dtype),
+            }
+        )
+    return params
+
+
+def mlp(params, x):
+    for layer in params[:-1]:
+        x = jnp.tanh(x @ layer["w"] + layer["b"])
+    return x @ params[-1]["w"] + params[-1]["b"]
+
+
+def pi_fn(theta, obs):
+    return jnp.tanh(mlp(theta, obs))
+
+
+def q_fn(w, obs, act):
+    return mlp(w, jnp.concatenate([obs, act], axis=-1))[:, 0]
+
+
+def make_problem(seed, obs_dim=3, act_dim=2, hidden=(4,), batch=8, dtype=jnp.float64):
+    """θ, w, obs, targets for a random problem; targets are noisy so residuals are nonzero."""
+    key = jax.random.PRNGKey(seed)
+    kt, kw, ko, ky = jax.random.split(key, 4)
+    theta = mlp_params(kt, (obs_dim, *hidden, act_dim), dtype)
+    w = mlp_params(kw, (obs_dim + act_dim, *hidden, 1), dtype)
+    obs = jax.random.normal(ko, (batch, obs_dim), dtype)
+    targets = jax.random.normal(ky, (batch,), dtype)
+    return theta, w, obs, targets
+
+
+def n_params(tree):
+    return sum(x.size for x in jax.tree_util.tree_leaves(tree))

@@ -1,0 +1,253 @@
+"""DESIGN.md §2 properties 1-5 of the Stackelberg direction, against a dense reference."""
+
+from __future__ import annotations
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.flatten_util import ravel_pytree
+
+from stackrl.core import stackelberg
+from tests.core.problems import make_problem, n_params, pi_fn, q_fn
+from tests.core.reference import listing_transcription, reference_direction
+
+
+def actor_direction(q, pi, theta, w, obs, y, **options):
+    """The function under test, jitted (one compile instead of op-by-op dispatch)."""
+    return _jitted(q, pi, tuple(sorted(options.items())))(theta, w, obs, y)
+
+
+def actor_direction_and_info(q, pi, theta, w, obs, y, **options):
+    return jax.jit(
+        lambda *a: stackelberg.actor_direction_and_info(q, pi, *a, **options)
+    )(theta, w, obs, y)
+
+
+_cache = {}
+
+
+def _jitted(q, pi, options):
+    key = (q, pi, options)
+    if key not in _cache:
+        _cache[key] = jax.jit(
+            lambda *a: stackelberg.actor_direction(q, pi, *a, **dict(options))
+        )
+    return _cache[key]
+
+
+@pytest.fixture(autouse=True)
+def x64():
+    with jax.enable_x64(True):
+        yield
+
+
+def flat(tree):
+    return np.asarray(ravel_pytree(tree)[0])
+
+
+def rel_err(a, b):
+    a, b = flat(a), flat(b)
+    return np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-300)
+
+
+MODES = [
+    dict(curvature="none"),
+    *[
+        dict(curvature=c, solver=s, estimator=e)
+        for c, s, e in itertools.product(
+            ["hessian", "gauss-newton"], ["exact", "block", "cg"], ["per-sample", "batch-mean"]
+        )
+        if not (c == "hessian" and e == "batch-mean")
+    ],
+]
+# B < |w| (|w| = 29 here) and B > |w|.
+BATCHES = [8, 40]
+
+
+def mode_id(mode):
+    return "-".join(str(v) for v in mode.values())
+
+
+@pytest.mark.parametrize("mode", MODES, ids=mode_id)
+@pytest.mark.parametrize("batch", BATCHES)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_property1_matches_dense_reference(mode, batch, seed):
+    theta, w, obs, y = make_problem(seed, batch=batch)
+    assert (batch < n_params(w)) == (batch == 8)
+    for block_size, sign, damping in [(1, -1.0, 1e-5), (3, 1.0, 1e-2)]:
+        kw = dict(mode, block_size=block_size, cg_iters=4, damping=damping, sign=sign)
+        got = actor_direction(q_fn, pi_fn, theta, w, obs, y, **kw)
+        want = reference_direction(q_fn, pi_fn, theta, w, obs, y, **kw)
+        assert rel_err(got, want) < 1e-6, kw
+
+
+@pytest.mark.parametrize("curvature", ["hessian", "gauss-newton"])
+@pytest.mark.parametrize("batch", BATCHES)
+def test_property2_block_of_whole_array_and_long_cg_equal_exact(curvature, batch):
+    # A critic whose parameters are one flat array: then a block of size >= |w| is all of K2.
+    theta, w_tree, obs, y = make_problem(3, batch=batch)
+    w_flat, unravel = ravel_pytree(w_tree)
+
+    def q_flat(wf, o, a):
+        return q_fn(unravel(wf), o, a)
+
+    common = dict(curvature=curvature, damping=1e-2)
+    exact = actor_direction(q_flat, pi_fn, theta, w_flat, obs, y, solver="exact", **common)
+    block = actor_direction(
+        q_flat, pi_fn, theta, w_flat, obs, y, solver="block", block_size=w_flat.size, **common
+    )
+    assert rel_err(block, exact) < 1e-9
+    cg = actor_direction(
+        q_flat, pi_fn, theta, w_flat, obs, y, solver="cg", cg_iters=4 * w_flat.size, **common
+    )
+    assert rel_err(cg, exact) < 1e-6
+    # With several arrays, blocks never cross an array boundary (DESIGN.md §2): a block size
+    # >= every array is the per-array block diagonal, which is not the exact solve.
+    big = max(x.size for x in jax.tree_util.tree_leaves(w_tree))
+    per_array = actor_direction(
+        q_fn, pi_fn, theta, w_tree, obs, y, solver="block", block_size=big, **common
+    )
+    want = reference_direction(
+        q_fn, pi_fn, theta, w_tree, obs, y, solver="block", block_size=big, **common
+    )
+    assert rel_err(per_array, want) < 1e-9
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_property3_gauss_newton_exact_vanishes_when_w_overparameterizes_batch(seed):
+    theta, w, obs, y = make_problem(seed, batch=8)
+    assert n_params(w) >= 8
+    dpg = flat(actor_direction(q_fn, pi_fn, theta, w, obs, y, curvature="none"))
+    norms = []
+    for damping in [1e-2, 1e-5, 1e-8, 1e-11]:
+        d = flat(
+            actor_direction(
+                q_fn, pi_fn, theta, w, obs, y, curvature="gauss-newton", solver="exact",
+                damping=damping,
+            )
+        )
+        norms.append(np.linalg.norm(d) / np.linalg.norm(dpg))
+    assert norms[-1] < 1e-6
+    assert all(a > b for a, b in zip(norms, norms[1:], strict=False)), norms
+
+
+@pytest.mark.parametrize("batch", BATCHES)
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_property4_listing_is_rescaled_dpg_and_matches_transcription(batch, seed):
+    theta, w, obs, y = make_problem(seed, batch=batch)
+    listing = dict(
+        curvature="gauss-newton", estimator="batch-mean", solver="block", block_size=1,
+        damping=1e-5, sign=1.0,
+    )
+    d = actor_direction(q_fn, pi_fn, theta, w, obs, y, **listing)
+    dpg = flat(actor_direction(q_fn, pi_fn, theta, w, obs, y, curvature="none"))
+    _, m = jax.grad(
+        lambda t, w_: jnp.mean(q_fn(w_, obs, pi_fn(t, obs))), argnums=(0, 1)
+    )(theta, w)
+    m = flat(m)
+    factor = 1.0 + np.sum(2 * m**2 / (2 * m**2 + 1e-5))
+    np.testing.assert_allclose(flat(d), dpg * factor, rtol=1e-9, atol=1e-14)
+    assert rel_err(d, listing_transcription(q_fn, pi_fn, theta, w, obs)) < 1e-9
+
+
+@pytest.mark.parametrize("solver", ["exact", "block", "cg"])
+@pytest.mark.parametrize("batch", BATCHES)
+def test_property5_zero_residual_hessian_equals_gauss_newton(solver, batch):
+    theta, w, obs, _ = make_problem(4, batch=batch)
+    y = q_fn(w, obs, pi_fn(theta, obs))  # residuals exactly zero
+    kw = dict(solver=solver, block_size=2, cg_iters=5, damping=1e-3)
+    hess = actor_direction(q_fn, pi_fn, theta, w, obs, y, curvature="hessian", **kw)
+    gn = actor_direction(q_fn, pi_fn, theta, w, obs, y, curvature="gauss-newton", **kw)
+    assert rel_err(hess, gn) < 1e-6
+    # ... and with noisy targets they differ, so the test above can fail.
+    _, _, _, y_noisy = make_problem(4, batch=batch)
+    hess2 = actor_direction(q_fn, pi_fn, theta, w, obs, y_noisy, curvature="hessian", **kw)
+    gn2 = actor_direction(q_fn, pi_fn, theta, w, obs, y_noisy, curvature="gauss-newton", **kw)
+    assert rel_err(hess2, gn2) > 1e-3
+
+
+PAPER_MODES = [
+    dict(curvature="gauss-newton", solver="block", block_size=1),
+    dict(curvature="gauss-newton", solver="block", block_size=4),
+    dict(curvature="gauss-newton", solver="exact"),
+    dict(curvature="gauss-newton", solver="cg", cg_iters=5),
+    dict(curvature="gauss-newton", estimator="batch-mean", solver="block", sign=1.0),
+    dict(curvature="hessian", solver="exact"),
+    dict(curvature="hessian", solver="block", block_size=1),
+    dict(curvature="hessian", solver="cg", cg_iters=5),
+]
+
+
+@pytest.mark.parametrize("mode", PAPER_MODES, ids=mode_id)
+def test_paper_sized_case_matches_dense_reference(mode):
+    # 17-dim observations, 6-dim actions, 16x16 networks, B = 100 (HalfCheetah, paper preset).
+    theta, w, obs, y = make_problem(5, obs_dim=17, act_dim=6, hidden=(16, 16), batch=100)
+    kw = dict(mode, damping=mode.get("damping", 1e-3))
+    got = actor_direction(q_fn, pi_fn, theta, w, obs, y, **kw)
+    want = reference_direction(q_fn, pi_fn, theta, w, obs, y, **kw)
+    assert rel_err(got, want) < 1e-6
+
+
+@pytest.mark.parametrize("mode", MODES[1:], ids=mode_id)
+def test_jit_and_vmap_over_seeds_equal_plain_calls(mode):
+    problems = [make_problem(s, batch=8) for s in range(3)]
+    kw = dict(mode, block_size=2, cg_iters=3, damping=1e-3)
+
+    def direction(theta, w, obs, y):
+        return stackelberg.actor_direction(q_fn, pi_fn, theta, w, obs, y, **kw)
+
+    plain = [direction(*p) for p in problems]
+    jitted = jax.jit(direction)
+    for p, want in zip(problems, plain, strict=True):
+        assert rel_err(jitted(*p), want) < 1e-9
+    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *problems)
+    batched = jax.jit(jax.vmap(direction))(*stacked)
+    for i, want in enumerate(plain):
+        assert rel_err(jax.tree_util.tree_map(lambda x, i=i: x[i], batched), want) < 1e-9
+
+
+@pytest.mark.parametrize("mode", MODES[1:], ids=mode_id)
+def test_float32_close_to_float64(mode):
+    kw = dict(mode, block_size=2, cg_iters=3, damping=1e-2)
+    p64 = make_problem(6, batch=8)
+    p32 = jax.tree_util.tree_map(lambda x: x.astype(jnp.float32), p64)
+    d32 = actor_direction(q_fn, pi_fn, *p32, **kw)
+    assert all(x.dtype == jnp.float32 for x in jax.tree_util.tree_leaves(d32))
+    # Loose on purpose: a damped solve amplifies float32 rounding by its condition number.
+    assert rel_err(d32, actor_direction(q_fn, pi_fn, *p64, **kw)) < 1e-2
+
+
+def test_cg_residual_reported_and_shrinks():
+    theta, w, obs, y = make_problem(7, batch=40)
+    res = []
+    for iters in [1, 5, 40]:
+        _, info = actor_direction_and_info(
+            q_fn, pi_fn, theta, w, obs, y, solver="cg", cg_iters=iters, damping=1e-2
+        )
+        res.append(float(info.cg_residual))
+    assert res[0] > res[1] > res[2]
+    _, info = actor_direction_and_info(q_fn, pi_fn, theta, w, obs, y, solver="block")
+    assert np.isnan(float(info.cg_residual))
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (dict(curvature="fisher"), "curvature"),
+        (dict(solver="lu"), "solver"),
+        (dict(estimator="mean"), "estimator"),
+        (dict(curvature="hessian", estimator="batch-mean"), "batch-mean"),
+        (dict(block_size=0), "block_size"),
+        (dict(cg_iters=0), "cg_iters"),
+        (dict(damping=-1.0), "damping"),
+        (dict(damping=float("nan")), "damping"),
+        (dict(sign=float("inf")), "sign"),
+    ],
+)
+def test_invalid_options_raise_value_error_naming_field(bad, message):
+    theta, w, obs, y = make_problem(0)
+    with pytest.raises(ValueError, match=message):
+        stackelberg.actor_direction(q_fn, pi_fn, theta, w, obs, y, **bad)
