@@ -1,0 +1,316 @@
+"""Typed configuration, algorithm presets and hyper-parameter presets (DESIGN.md §3).
+
+A run's configuration is resolved in layers: field defaults, then the hyper-parameter
+preset (``paper`` or ``standard``), then the algorithm preset (which only sets the fields
+that define the algorithm), then the user's overrides. Every preset is configuration of the
+one trainer; none has code of its own.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from stackrl.core.stackelberg import CURVATURES, ESTIMATORS, SOLVERS
+
+
+class ConfigError(ValueError):
+    """A configuration value or combination is not allowed; the message says what is."""
+
+
+@dataclass
+class Config:
+    """Everything a training run needs. Each field can be overridden from the CLI."""
+
+    algo: str = "td3"
+    """Algorithm preset (see `stackrl list`)."""
+    preset: str = "standard"
+    """Hyper-parameter preset: `paper` (16x16, Tables 4-5) or `standard` (256x256)."""
+    env: str = "InvertedPendulum-v5"
+    """Gymnasium environment id with a bounded continuous (Box) action space."""
+    seed: int = 0
+    """Seed for parameters, exploration, replay sampling and environments."""
+    steps: int = 100_000
+    """Total environment steps."""
+
+    actor_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer sizes of the actor."""
+    critic_hidden: tuple[int, ...] = (256, 256)
+    """Hidden layer sizes of each critic."""
+    actor_lr: float = 3e-4
+    """Adam step size of the actor."""
+    critic_lr: float = 3e-4
+    """Adam step size of the critic(s)."""
+    gamma: float = 0.99
+    """Discount factor."""
+    tau: float = 0.005
+    """Polyak rate of the target networks."""
+    batch_size: int = 256
+    """Transitions per gradient step."""
+    buffer_size: int = 1_000_000
+    """Replay buffer capacity."""
+    start_steps: int = 10_000
+    """Steps of uniformly random actions before the policy acts."""
+    update_after: int = 1_000
+    """Environment steps before the first update."""
+    update_every: int = 1
+    """Environment steps between update bursts; each burst makes this many gradient steps."""
+    critic_updates: int = 1
+    """Critic updates per gradient step (DDPG-TTSU: 10), each on its own batch."""
+    policy_delay: int = 2
+    """Actor and target updates every this many gradient steps (TD3: 2)."""
+    twin_critics: bool = True
+    """Clipped double-Q with two critics (TD3)."""
+    target_noise: float = 0.2
+    """Target-policy smoothing noise std, in units of the action half-range (0 disables)."""
+    noise_clip: float = 0.5
+    """Clip of the target-policy smoothing noise, in units of the action half-range."""
+    expl_noise: float = 0.1
+    """Gaussian exploration noise std, in units of the action half-range."""
+
+    curvature: str = "none"
+    """Stackelberg correction: `none` (DPG), `hessian` (S*), `gauss-newton` (FS*)."""
+    solver: str = "block"
+    """How (K2 + damping I)^-1 dJ/dw is formed: `exact`, `block`, `cg`."""
+    estimator: str = "per-sample"
+    """Gauss-Newton estimator: `per-sample` (Prop. 1) or `batch-mean` (App. I listing)."""
+    block_size: int = 1
+    """Block size o of the block-diagonal solver (1 = diagonal)."""
+    cg_iters: int = 5
+    """Conjugate-gradient iterations of the `cg` solver."""
+    damping: float = 1e-5
+    """Damping added to K2 before solving."""
+    sign: float = -1.0
+    """Sign of the correction: -1 as Eq. 7 writes it, +1 as the App. I listing computes it."""
+
+    eval_every: int = 5_000
+    """Environment steps between evaluations (a row of progress.csv each)."""
+    eval_episodes: int = 10
+    """Deterministic evaluation episodes per evaluation."""
+    log_every: int = 1_000
+    """Environment steps between rows of diagnostics.csv."""
+    checkpoint_every: int = 0
+    """Environment steps between checkpoints; 0 means at every evaluation."""
+    tensorboard: bool = True
+    """Write TensorBoard events beside the CSV files."""
+    progress: bool = True
+    """Show a progress bar."""
+    out: str | None = None
+    """Run directory; defaults to runs/ENV/ALGO/seed-SEED."""
+    resume: bool = False
+    """Continue the run in --out from its checkpoint."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Config:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ConfigError(f"unknown config fields {unknown}")
+        data = dict(data)
+        for key in ("actor_hidden", "critic_hidden"):
+            if key in data:
+                data[key] = tuple(data[key])
+        return cls(**data)
+
+    @property
+    def is_stackelberg(self) -> bool:
+        return self.curvature != "none"
+
+
+HYPER_PRESETS: dict[str, dict[str, Any]] = {
+    # Tables 4-5 of the paper plus Spinning Up's defaults.
+    "paper": dict(
+        actor_hidden=(16, 16),
+        critic_hidden=(16, 16),
+        actor_lr=1e-3,
+        critic_lr=1e-3,
+        tau=5e-3,
+        batch_size=100,
+        gamma=0.99,
+        expl_noise=0.1,
+        buffer_size=1_000_000,
+        start_steps=10_000,
+        update_after=1_000,
+        update_every=50,
+    ),
+    # 256x256 networks with the step sizes CleanRL and SB3 use for TD3.
+    "standard": dict(
+        actor_hidden=(256, 256),
+        critic_hidden=(256, 256),
+        actor_lr=3e-4,
+        critic_lr=3e-4,
+        tau=5e-3,
+        batch_size=256,
+        gamma=0.99,
+        expl_noise=0.1,
+        buffer_size=1_000_000,
+        start_steps=10_000,
+        update_after=1_000,
+        update_every=1,
+    ),
+}
+
+_DDPG = dict(twin_critics=False, policy_delay=1, target_noise=0.0, critic_updates=1)
+_TD3 = dict(twin_critics=True, policy_delay=2, target_noise=0.2, noise_clip=0.5, critic_updates=1)
+_NONE = dict(curvature="none")
+_HESS_EXACT = dict(curvature="hessian", solver="exact", estimator="per-sample", sign=-1.0)
+_HESS_CG = dict(curvature="hessian", solver="cg", cg_iters=5, estimator="per-sample", sign=-1.0)
+_HESS_BD = dict(
+    curvature="hessian", solver="block", block_size=1, estimator="per-sample", sign=-1.0
+)
+_GN_BLOCK = dict(
+    curvature="gauss-newton", solver="block", block_size=1, estimator="per-sample", sign=-1.0
+)
+_GN_CG = dict(
+    curvature="gauss-newton", solver="cg", cg_iters=5, estimator="per-sample", sign=-1.0
+)
+_LISTING = dict(
+    curvature="gauss-newton",
+    solver="block",
+    block_size=1,
+    estimator="batch-mean",
+    sign=1.0,
+    damping=1e-5,
+)
+
+
+@dataclass(frozen=True)
+class AlgoPreset:
+    name: str
+    summary: str
+    settings: dict[str, Any] = field(default_factory=dict)
+
+
+ALGOS: dict[str, AlgoPreset] = {
+    p.name: p
+    for p in [
+        AlgoPreset("ddpg", "DDPG (Spinning Up): one critic, no target smoothing", {**_DDPG, **_NONE}),
+        AlgoPreset(
+            "td3", "TD3 (Fujimoto et al.): twin critics, smoothing, delay 2", {**_TD3, **_NONE}
+        ),
+        AlgoPreset(
+            "ddpg-ttsu",
+            "DDPG, two time scales: 10 critic updates per actor update",
+            {**_DDPG, **_NONE, "critic_updates": 10},
+        ),
+        AlgoPreset("sddpg", "Stackelberg DDPG: exact Hessian, dense solve", {**_DDPG, **_HESS_EXACT}),
+        AlgoPreset("std3", "Stackelberg TD3: exact Hessian, dense solve", {**_TD3, **_HESS_EXACT}),
+        AlgoPreset("sddpg-cg", "SDDPG with 5 CG iterations on the Hessian", {**_DDPG, **_HESS_CG}),
+        AlgoPreset("std3-cg", "STD3 with 5 CG iterations on the Hessian", {**_TD3, **_HESS_CG}),
+        AlgoPreset("sddpg-bd", "SDDPG with the Hessian's diagonal (o=1)", {**_DDPG, **_HESS_BD}),
+        AlgoPreset(
+            "fsddpg", "Fast SDDPG (Eq. 7): Gauss-Newton, per-sample, diagonal", {**_DDPG, **_GN_BLOCK}
+        ),
+        AlgoPreset(
+            "fstd3", "Fast STD3 (Eq. 7): Gauss-Newton, per-sample, diagonal", {**_TD3, **_GN_BLOCK}
+        ),
+        AlgoPreset("fsddpg-cg", "FSDDPG with 5 CG iterations", {**_DDPG, **_GN_CG}),
+        AlgoPreset("fstd3-cg", "FSTD3 with 5 CG iterations", {**_TD3, **_GN_CG}),
+        AlgoPreset(
+            "fsddpg-listing",
+            "FSDDPG as the App. I listing runs it: batch-mean, sign +1",
+            {**_DDPG, **_LISTING},
+        ),
+        AlgoPreset(
+            "fstd3-listing",
+            "FSTD3 as the App. I listing runs it: batch-mean, sign +1",
+            {**_TD3, **_LISTING},
+        ),
+    ]
+}
+
+
+def resolve(algo: str, preset: str = "standard", **overrides: Any) -> Config:
+    """Defaults, then the hyper-parameter preset, the algorithm preset, then overrides."""
+    if algo not in ALGOS:
+        raise ConfigError(f"unknown algorithm {algo!r}; valid algorithms: {', '.join(ALGOS)}")
+    if preset not in HYPER_PRESETS:
+        raise ConfigError(f"unknown preset {preset!r}; valid presets: {', '.join(HYPER_PRESETS)}")
+    names = {f.name for f in dataclasses.fields(Config)}
+    unknown = sorted(set(overrides) - names)
+    if unknown:
+        raise ConfigError(f"unknown config fields {unknown}; valid fields: {sorted(names)}")
+    data = {**HYPER_PRESETS[preset], **ALGOS[algo].settings, **overrides}
+    cfg = Config(algo=algo, preset=preset, **{k: v for k, v in data.items() if k not in ("algo", "preset")})
+    validate(cfg)
+    return cfg
+
+
+def _int(cfg: Config, name: str, minimum: int) -> None:
+    value = getattr(cfg, name)
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ConfigError(f"--{name.replace('_', '-')}={value!r}: must be an integer >= {minimum}")
+
+
+def _float(cfg: Config, name: str, lo: float, hi: float, lo_open: bool, hi_open: bool) -> None:
+    value = getattr(cfg, name)
+    bad = isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value)
+    if not bad:
+        bad = (value <= lo if lo_open else value < lo) or (value >= hi if hi_open else value > hi)
+    if bad:
+        left = "(" if lo_open else "["
+        right = ")" if hi_open else "]"
+        raise ConfigError(
+            f"--{name.replace('_', '-')}={value!r}: must be a number in {left}{lo}, {hi}{right}"
+        )
+
+
+def validate(cfg: Config) -> None:
+    """Check every field and combination; raise :class:`ConfigError` naming the field."""
+    if cfg.algo not in ALGOS:
+        raise ConfigError(f"unknown algorithm {cfg.algo!r}; valid algorithms: {', '.join(ALGOS)}")
+    if cfg.preset not in HYPER_PRESETS:
+        raise ConfigError(
+            f"unknown preset {cfg.preset!r}; valid presets: {', '.join(HYPER_PRESETS)}"
+        )
+    if not isinstance(cfg.env, str) or not cfg.env:
+        raise ConfigError("--env: must be a non-empty environment id")
+    _int(cfg, "seed", 0)
+    for name in ("steps", "batch_size", "buffer_size", "update_every", "critic_updates"):
+        _int(cfg, name, 1)
+    _int(cfg, "policy_delay", 1)
+    for name in ("start_steps", "checkpoint_every"):
+        _int(cfg, name, 0)
+    _int(cfg, "update_after", 1)  # the first batch needs one stored transition
+    for name in ("eval_every", "eval_episodes", "log_every"):
+        _int(cfg, name, 1)
+    for name in ("actor_hidden", "critic_hidden"):
+        value = getattr(cfg, name)
+        if not isinstance(value, tuple) or not all(
+            isinstance(v, int) and not isinstance(v, bool) and v >= 1 for v in value
+        ):
+            raise ConfigError(
+                f"--{name.replace('_', '-')}={value!r}: must be layer sizes, integers >= 1"
+            )
+    inf = math.inf
+    _float(cfg, "actor_lr", 0.0, inf, True, True)
+    _float(cfg, "critic_lr", 0.0, inf, True, True)
+    _float(cfg, "gamma", 0.0, 1.0, False, False)
+    _float(cfg, "tau", 0.0, 1.0, True, False)
+    _float(cfg, "target_noise", 0.0, inf, False, True)
+    _float(cfg, "noise_clip", 0.0, inf, False, True)
+    _float(cfg, "expl_noise", 0.0, inf, False, True)
+    _float(cfg, "damping", 0.0, inf, False, True)
+    _float(cfg, "sign", -inf, inf, True, True)
+    if cfg.curvature not in CURVATURES:
+        raise ConfigError(f"--curvature={cfg.curvature!r}: choose one of {', '.join(CURVATURES)}")
+    if cfg.solver not in SOLVERS:
+        raise ConfigError(f"--solver={cfg.solver!r}: choose one of {', '.join(SOLVERS)}")
+    if cfg.estimator not in ESTIMATORS:
+        raise ConfigError(f"--estimator={cfg.estimator!r}: choose one of {', '.join(ESTIMATORS)}")
+    if cfg.estimator == "batch-mean" and cfg.curvature != "gauss-newton":
+        raise ConfigError(
+            "--estimator=batch-mean is only defined with --curvature=gauss-newton "
+            f"(got --curvature={cfg.curvature})"
+        )
+    _int(cfg, "block_size", 1)
+    _int(cfg, "cg_iters", 1)
+    if cfg.batch_size > cfg.buffer_size:
+        raise ConfigError(
+            f"--batch-size={cfg.batch_size} is larger than --buffer-size={cfg.buffer_size}"
+        )

@@ -1,0 +1,227 @@
+"""One jitted update burst for every algorithm: critic, actor (Stackelberg or not), targets.
+
+DDPG is TD3 with its tricks switched off (one critic, no smoothing, no delay); every
+Stackelberg preset only changes the options passed to
+:func:`stackrl.core.stackelberg.actor_direction_and_info`.
+"""
+
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from stackrl.algos.config import Config
+from stackrl.core.losses import critic_loss, td_backup
+from stackrl.core.networks import Actor, Critic
+from stackrl.core.stackelberg import actor_direction_and_info
+
+PyTree = Any
+
+
+class Batch(NamedTuple):
+    """Transitions; leading axes are whatever the caller stacks (``(B,)`` for one batch)."""
+
+    obs: jax.Array
+    act: jax.Array
+    rew: jax.Array
+    next_obs: jax.Array
+    term: jax.Array  # 1.0 where the episode terminated (not where it was truncated)
+
+
+class TrainState(NamedTuple):
+    actor: PyTree
+    critic: PyTree  # leading axis: the critic ensemble (1 for DDPG, 2 for TD3)
+    actor_target: PyTree
+    critic_target: PyTree
+    actor_opt: PyTree
+    critic_opt: PyTree
+    key: jax.Array
+    grad_steps: jax.Array  # gradient steps taken so far (for the policy delay)
+
+
+METRICS = (
+    "critic_loss",
+    "actor_updated",
+    "actor_objective",
+    "d_norm",
+    "dpg_norm",
+    "cos_d_dpg",
+    "critic_residual",
+    "cg_residual",
+)
+
+
+class Learner:
+    """Networks, optimizers and the jitted update burst of one configuration."""
+
+    def __init__(self, cfg: Config, obs_dim: int, low: np.ndarray, high: np.ndarray):
+        self.cfg = cfg
+        self.obs_dim = obs_dim
+        self.low = np.asarray(low, np.float32)
+        self.high = np.asarray(high, np.float32)
+        self.center = (self.high + self.low) / 2
+        self.half_range = (self.high - self.low) / 2
+        self.act_dim = int(self.low.shape[0])
+        self.actor = Actor(
+            tuple(cfg.actor_hidden), self.act_dim, tuple(self.center), tuple(self.half_range)
+        )
+        self.critic = Critic(tuple(cfg.critic_hidden))
+        self.n_critics = 2 if cfg.twin_critics else 1
+        self.actor_tx = optax.adam(cfg.actor_lr)
+        self.critic_tx = optax.adam(cfg.critic_lr)
+        self.burst = jax.jit(self._burst, donate_argnums=(0,))
+
+    # -- state ---------------------------------------------------------------------------
+    def init(self, key: jax.Array) -> TrainState:
+        k_actor, k_critic, key = jax.random.split(key, 3)
+        obs = jnp.zeros((1, self.obs_dim), jnp.float32)
+        act = jnp.zeros((1, self.act_dim), jnp.float32)
+        actor = self.actor.init(k_actor, obs)
+        critic = jax.vmap(lambda k: self.critic.init(k, obs, act))(
+            jax.random.split(k_critic, self.n_critics)
+        )
+        return TrainState(
+            actor=actor,
+            critic=critic,
+            # Separate buffers: the burst donates its input state.
+            actor_target=jax.tree_util.tree_map(jnp.copy, actor),
+            critic_target=jax.tree_util.tree_map(jnp.copy, critic),
+            actor_opt=self.actor_tx.init(actor),
+            critic_opt=self.critic_tx.init(critic),
+            key=key,
+            grad_steps=jnp.zeros((), jnp.int32),
+        )
+
+    # -- pure pieces -----------------------------------------------------------------------
+    def pi(self, theta: PyTree, obs: jax.Array) -> jax.Array:
+        return self.actor.apply(theta, obs)
+
+    def q(self, w: PyTree, obs: jax.Array, act: jax.Array) -> jax.Array:
+        """One critic ``Q_w(s, a)``, shape ``(B,)``."""
+        return self.critic.apply(w, obs, act)
+
+    def q_all(self, critic: PyTree, obs: jax.Array, act: jax.Array) -> jax.Array:
+        """Every critic of the ensemble, shape ``(n_critics, B)``."""
+        return jax.vmap(self.q, in_axes=(0, None, None))(critic, obs, act)
+
+    def _critic_step(self, state: TrainState, batch: Batch, key: jax.Array):
+        cfg = self.cfg
+        y = td_backup(
+            lambda obs: self.pi(state.actor_target, obs),
+            lambda obs, act: self.q_all(state.critic_target, obs, act),
+            batch,
+            key,
+            gamma=cfg.gamma,
+            target_noise=cfg.target_noise,
+            noise_clip=cfg.noise_clip,
+            low=jnp.asarray(self.low),
+            high=jnp.asarray(self.high),
+        )
+        loss, grads = jax.value_and_grad(
+            lambda c: critic_loss(self.q_all(c, batch.obs, batch.act), y)
+        )(state.critic)
+        updates, critic_opt = self.critic_tx.update(grads, state.critic_opt, state.critic)
+        critic = optax.apply_updates(state.critic, updates)
+        return state._replace(critic=critic, critic_opt=critic_opt), (loss / self.n_critics, y)
+
+    def _actor_step(self, state: TrainState, obs: jax.Array, y: jax.Array):
+        cfg = self.cfg
+        w = jax.tree_util.tree_map(lambda x: x[0], state.critic)  # Q1 is the follower
+        direction, info = actor_direction_and_info(
+            self.q,
+            self.pi,
+            state.actor,
+            w,
+            obs,
+            y,
+            curvature=cfg.curvature,
+            solver=cfg.solver,
+            block_size=cfg.block_size,
+            cg_iters=cfg.cg_iters,
+            damping=cfg.damping,
+            estimator=cfg.estimator,
+            sign=cfg.sign,
+        )
+        neg = jax.tree_util.tree_map(jnp.negative, direction)
+        updates, actor_opt = self.actor_tx.update(neg, state.actor_opt, state.actor)
+        actor = optax.apply_updates(state.actor, updates)
+
+        q_pi = self.q(w, obs, self.pi(state.actor, obs))
+        d = jnp.concatenate([x.ravel() for x in jax.tree_util.tree_leaves(direction)])
+        g = jnp.concatenate([x.ravel() for x in jax.tree_util.tree_leaves(info.grad_theta_j)])
+        d_norm, g_norm = jnp.linalg.norm(d), jnp.linalg.norm(g)
+        metrics = dict(
+            actor_objective=jnp.mean(q_pi),
+            d_norm=d_norm,
+            dpg_norm=g_norm,
+            cos_d_dpg=jnp.vdot(d, g) / jnp.maximum(d_norm * g_norm, 1e-30),
+            critic_residual=jnp.mean((q_pi - y) ** 2),
+            cg_residual=info.cg_residual.astype(jnp.float32),
+        )
+        tau = cfg.tau
+        state = state._replace(
+            actor=actor,
+            actor_opt=actor_opt,
+            actor_target=optax.incremental_update(actor, state.actor_target, tau),
+            critic_target=optax.incremental_update(state.critic, state.critic_target, tau),
+        )
+        return state, metrics
+
+    def _grad_step(self, state: TrainState, batches: Batch):
+        """``critic_updates`` critic steps (one batch each), then maybe the actor step."""
+        key, k = jax.random.split(state.key)
+        state = state._replace(key=key)
+        keys = jax.random.split(k, self.cfg.critic_updates)
+
+        def critic_body(s, xs):
+            batch, kk = xs
+            s, (loss, y) = self._critic_step(s, batch, kk)
+            return s, (loss, y)
+
+        state, (losses, ys) = jax.lax.scan(critic_body, state, (batches, keys))
+        obs, y = batches.obs[-1], ys[-1]
+        grad_steps = state.grad_steps + 1
+        state = state._replace(grad_steps=grad_steps)
+        blank = dict(
+            actor_objective=jnp.float32(0),
+            d_norm=jnp.float32(0),
+            dpg_norm=jnp.float32(0),
+            cos_d_dpg=jnp.float32(0),
+            critic_residual=jnp.float32(0),
+            cg_residual=jnp.float32(0),
+        )
+
+        def skip(s):
+            return s, blank
+
+        if self.cfg.policy_delay == 1:
+            state, metrics = self._actor_step(state, obs, y)
+            updated = jnp.float32(1)
+        else:
+            do_actor = grad_steps % self.cfg.policy_delay == 0
+            state, metrics = jax.lax.cond(
+                do_actor, lambda s: self._actor_step(s, obs, y), skip, state
+            )
+            updated = do_actor.astype(jnp.float32)
+        metrics = {k: v.astype(jnp.float32) for k, v in metrics.items()}
+        return state, dict(critic_loss=jnp.mean(losses), actor_updated=updated, **metrics)
+
+    def _burst(self, state: TrainState, batches: Batch):
+        """Scan :meth:`_grad_step` over the leading axis of ``batches`` ``(G, C, B, ...)``."""
+        return jax.lax.scan(self._grad_step, state, batches)
+
+
+def summarize(metrics: dict[str, np.ndarray]) -> dict[str, float]:
+    """Means of a burst's metrics: critic loss over gradient steps, the rest over actor
+    updates only (NaN where the burst had none)."""
+    updated = np.asarray(metrics["actor_updated"], bool)
+    out = {"critic_loss": float(np.mean(metrics["critic_loss"]))}
+    out["actor_updates"] = int(updated.sum())
+    for name in METRICS[2:]:
+        values = np.asarray(metrics[name])[updated]
+        out[name] = float(np.mean(values)) if values.size else float("nan")
+    return out

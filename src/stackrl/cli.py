@@ -1,0 +1,148 @@
+"""Command-line entry points. No logic of its own: it parses, then calls the library.
+
+    stackrl train --algo fstd3 --env HalfCheetah-v5 --preset paper --seed 0 --steps 300000
+    stackrl evaluate runs/HalfCheetah-v5/fstd3/seed-0 --episodes 10
+    stackrl list
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Callable
+
+USAGE = """usage: stackrl COMMAND [ARGS]
+
+commands:
+  train      train an agent (stackrl train --help lists every config field)
+  evaluate   evaluate a trained run: stackrl evaluate DIR [--episodes N] [--json]
+  list       list algorithms and hyper-parameter presets
+"""
+
+
+class UsageError(Exception):
+    """Bad command-line input: printed as one line, exit status 2."""
+
+
+def _split_preselectors(args: list[str]) -> tuple[str, str, list[str]]:
+    """Take ``--algo`` and ``--preset`` out first: they choose the defaults of the rest."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--algo", default="td3")
+    pre.add_argument("--preset", default="standard")
+    known, rest = pre.parse_known_args(args)
+    return known.algo, known.preset, rest
+
+
+def cmd_train(args: list[str]) -> int:
+    import tyro
+
+    from stackrl.algos.config import Config, resolve, validate
+
+    algo, preset, rest = _split_preselectors(args)
+    default = resolve(algo, preset)
+    cfg = tyro.cli(
+        Config,
+        default=default,
+        args=rest,
+        prog="stackrl train",
+        description=(
+            "Train an agent. --algo and --preset choose the defaults shown here; "
+            "every other flag overrides one field."
+        ),
+    )
+    cfg.algo, cfg.preset = algo, preset
+    validate(cfg)
+    if cfg.out is None:
+        cfg.out = os.path.join("runs", cfg.env, cfg.algo, f"seed-{cfg.seed}")
+
+    from stackrl.train.agent import Agent
+
+    agent = Agent(cfg)
+    agent.attach(cfg.out, resume=cfg.resume)
+    try:
+        agent.learn()
+    finally:
+        agent.close()
+    mean, std = agent.last_eval if agent.last_eval else (float("nan"), float("nan"))
+    print(f"done: {cfg.algo} on {cfg.env}, {agent.step} steps, eval return {mean:.2f} +- {std:.2f}")
+    print(f"run directory: {cfg.out}")
+    return 0
+
+
+def cmd_evaluate(args: list[str]) -> int:
+    parser = argparse.ArgumentParser(prog="stackrl evaluate", description="Evaluate a run.")
+    parser.add_argument("path", help="run directory, checkpoint file, or file from Agent.save")
+    parser.add_argument("--episodes", type=int, default=10, help="episodes to run (>= 1)")
+    parser.add_argument("--seed", type=int, default=None, help="seed of the first episode")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    ns = parser.parse_args(args)
+    if ns.episodes < 1:
+        raise UsageError(f"--episodes={ns.episodes}: must be an integer >= 1")
+
+    from stackrl.train.agent import load
+
+    agent = load(ns.path)
+    seed = ns.seed if ns.seed is not None else agent.cfg.seed + 20_000
+    mean, std = agent.evaluate(ns.episodes, seed=seed)
+    if ns.json:
+        print(json.dumps({"mean_return": mean, "std_return": std, "episodes": ns.episodes}))
+    else:
+        print(f"{agent.cfg.algo} on {agent.cfg.env}: {ns.episodes} episodes")
+        print(f"mean_return={mean:.4f} std_return={std:.4f}")
+    return 0
+
+
+def cmd_list(args: list[str]) -> int:
+    from stackrl.algos.config import ALGOS, HYPER_PRESETS
+
+    if args:
+        raise UsageError(f"stackrl list takes no arguments (got {' '.join(args)})")
+    for preset in ALGOS.values():
+        print(f"algo    {preset.name:<16} {preset.summary}")
+    for name, values in HYPER_PRESETS.items():
+        hidden = "x".join(map(str, values["actor_hidden"]))
+        print(
+            f"preset  {name:<16} {hidden} networks, lr {values['actor_lr']:g}, "
+            f"batch {values['batch_size']}, update every {values['update_every']}"
+        )
+    return 0
+
+
+COMMANDS: dict[str, Callable[[list[str]], int]] = {
+    "train": cmd_train,
+    "evaluate": cmd_evaluate,
+    "list": cmd_list,
+}
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help", "help"):
+        print(USAGE, end="")
+        return 0
+    command, rest = argv[0], argv[1:]
+    if command not in COMMANDS:
+        print(f"stackrl: error: unknown command {command!r}; choose one of {', '.join(COMMANDS)}",
+              file=sys.stderr)
+        return 2
+
+    from stackrl.algos.config import ConfigError
+    from stackrl.train.agent import TrainingDiverged
+
+    try:
+        return COMMANDS[command](rest)
+    except (ConfigError, UsageError) as exc:
+        print(f"stackrl {command}: error: {exc}", file=sys.stderr)
+        return 2
+    except TrainingDiverged as exc:
+        print(f"stackrl {command}: {exc}", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print(f"stackrl {command}: interrupted; rerun with --resume to continue", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

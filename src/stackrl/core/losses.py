@@ -1,0 +1,41 @@
+"""Critic backups and losses (DESIGN.md §2)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import jax
+import jax.numpy as jnp
+
+
+def td_backup(
+    target_pi: Callable[[jax.Array], jax.Array],
+    target_q_all: Callable[[jax.Array, jax.Array], jax.Array],
+    batch,
+    key: jax.Array,
+    *,
+    gamma: float,
+    target_noise: float,
+    noise_clip: float,
+    low: jax.Array,
+    high: jax.Array,
+) -> jax.Array:
+    """``y = r + γ (1 - terminated) min_k Q̄_k(s', ã)``, held fixed (stop-gradient).
+
+    ``ã = π̄(s')`` for DDPG; with ``target_noise > 0`` (TD3) ``ã = clip(π̄(s') + ε, low, high)``,
+    ``ε = clip(N(0, target_noise), ±noise_clip)`` in units of the action half-range. With one
+    critic the minimum is that critic. A truncated episode is not terminated: it bootstraps.
+    """
+    next_act = target_pi(batch.next_obs)
+    if target_noise > 0:
+        half = (high - low) / 2
+        eps = jax.random.normal(key, next_act.shape, next_act.dtype) * target_noise
+        eps = jnp.clip(eps, -noise_clip, noise_clip) * half
+        next_act = jnp.clip(next_act + eps, low, high)
+    q_next = jnp.min(target_q_all(batch.next_obs, next_act), axis=0)
+    return jax.lax.stop_gradient(batch.rew + gamma * (1.0 - batch.term) * q_next)
+
+
+def critic_loss(q_values: jax.Array, targets: jax.Array) -> jax.Array:
+    """``Σ_k mean_i (Q_k(s_i, a_i) - y_i)^2`` over the critic ensemble (``q_values``: (K, B))."""
+    return jnp.sum(jnp.mean((q_values - targets[None, :]) ** 2, axis=1))

@@ -1,0 +1,434 @@
+"""The training loop (collect, update, evaluate, log, checkpoint) behind an SB3-shaped API.
+
+    agent = stackrl.make("td3", env="HalfCheetah-v5", seed=0, preset="paper")
+    agent.learn(100_000)
+    agent.save("td3.pkl"); agent = stackrl.load("td3.pkl")
+    action = agent.act(obs)
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import sys
+import time
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from stackrl.algos.config import Config, ConfigError, resolve, validate
+from stackrl.algos.learner import Learner, summarize
+from stackrl.core.networks import numpy_actor
+from stackrl.train import envs
+from stackrl.train.buffer import ReplayBuffer
+from stackrl.train.files import CsvLog, atomic_pickle, atomic_write_bytes
+
+CHECKPOINT_FORMAT = 1
+PROGRESS_COLUMNS = [
+    "step",
+    "wall_time",
+    "sps",
+    "eval_return_mean",
+    "eval_return_std",
+    "train_episode_return",
+    "critic_loss",
+    "actor_objective",
+    "d_norm",
+    "dpg_norm",
+    "cos_d_dpg",
+    "critic_residual",
+    "cg_residual",
+]
+DIAGNOSTIC_COLUMNS = [
+    "step",
+    "actor_updates",
+    "critic_loss",
+    "actor_objective",
+    "d_norm",
+    "dpg_norm",
+    "cos_d_dpg",
+    "critic_residual",
+    "cg_residual",
+    "update_ms",
+]
+_MEANED = DIAGNOSTIC_COLUMNS[2:-1]
+
+
+class TrainingDiverged(RuntimeError):
+    """A loss, direction or parameter became NaN or Inf."""
+
+
+def package_versions() -> dict[str, str]:
+    out = {"python": sys.version.split()[0], "platform": platform.platform()}
+    for name in ("stackrl", "jax", "jaxlib", "flax", "optax", "numpy", "gymnasium", "mujoco"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+class _Mean:
+    """Running sums of named metrics, NaN-aware (an all-NaN metric averages to NaN)."""
+
+    def __init__(self):
+        self.sums: dict[str, float] = {}
+        self.counts: dict[str, int] = {}
+
+    def add(self, values: dict[str, float], weight: int = 1) -> None:
+        for k, v in values.items():
+            if weight and not math.isnan(v):
+                self.sums[k] = self.sums.get(k, 0.0) + v * weight
+                self.counts[k] = self.counts.get(k, 0) + weight
+
+    def mean(self, name: str) -> float:
+        n = self.counts.get(name, 0)
+        return self.sums[name] / n if n else float("nan")
+
+
+class Agent:
+    """A deterministic actor-critic agent of any preset, with its environments and buffer."""
+
+    def __init__(self, cfg: Config, env=None):
+        validate(cfg)
+        self.cfg = cfg
+        self.env = env if env is not None else envs.make_env(cfg.env)
+        self.eval_env = envs.make_env(cfg.env) if env is None else None
+        obs_space, act_space = self.env.observation_space, self.env.action_space
+        self.obs_dim = int(np.prod(obs_space.shape))
+        self.learner = Learner(cfg, self.obs_dim, act_space.low, act_space.high)
+        self.state = self.learner.init(jax.random.PRNGKey(cfg.seed))
+        self.buffer = ReplayBuffer(self.obs_dim, self.learner.act_dim, cfg.buffer_size)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.step = 0
+        self.episodes = 0
+        self.eval_index = 0
+        self.wall_time = 0.0
+        self.obs: np.ndarray | None = None
+        self.episode_return = 0.0
+        self.episode_length = 0
+        self._returns_since_eval: list[float] = []
+        self._acc_log, self._acc_eval = _Mean(), _Mean()
+        self._update_ms = _Mean()
+        self.out: Path | None = None
+        self._progress: CsvLog | None = None
+        self._diagnostics: CsvLog | None = None
+        self._tb = None
+        self.last_eval: tuple[float, float] | None = None
+        self._refresh_policy()
+
+    # -- acting ------------------------------------------------------------------------
+    def _refresh_policy(self) -> None:
+        self._policy = numpy_actor(
+            jax.device_get(self.state.actor), self.learner.center, self.learner.half_range
+        )
+
+    def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
+        """Action for one observation (or a batch); adds exploration noise unless deterministic."""
+        a = self._policy(np.asarray(obs, np.float32).reshape(-1, self.obs_dim))
+        if not deterministic:
+            noise = self.rng.normal(0.0, self.cfg.expl_noise, a.shape) * self.learner.half_range
+            a = np.clip(a + noise, self.learner.low, self.learner.high)
+        return a[0] if np.ndim(obs) == 1 else a
+
+    def evaluate(self, episodes: int | None = None, seed: int | None = None) -> tuple[float, float]:
+        """Mean and std of the deterministic return over ``episodes`` episodes."""
+        env = self.eval_env if self.eval_env is not None else self.env
+        episodes = episodes or self.cfg.eval_episodes
+        base = self.cfg.seed + 10_000 + self.eval_index * episodes if seed is None else seed
+        returns = []
+        for ep in range(episodes):
+            obs, _ = env.reset(seed=base + ep)
+            total, done = 0.0, False
+            while not done:
+                obs, r, term, trunc, _ = env.step(self.act(obs))
+                total += float(r)
+                done = term or trunc
+            returns.append(total)
+        if env is self.env:  # the training episode was interrupted; start a fresh one
+            self.obs = None
+        return float(np.mean(returns)), float(np.std(returns))
+
+    # -- run directory ------------------------------------------------------------------
+    def attach(self, out: str | Path, resume: bool = False) -> None:
+        """Log and checkpoint into ``out``; with ``resume`` continue from its checkpoint."""
+        out = Path(out)
+        ckpt = out / "checkpoint" / "state.pkl"
+        if resume:
+            if not ckpt.exists():
+                raise ConfigError(f"--resume: no checkpoint at {ckpt}")
+            self._load_checkpoint(ckpt)
+        elif out.exists() and any(out.iterdir()):
+            raise ConfigError(
+                f"--out={str(out)!r} already exists and is not empty; pass --resume to continue "
+                "it or choose another directory (nothing was overwritten)"
+            )
+        out.mkdir(parents=True, exist_ok=True)
+        self.out = out
+        config = {"config": self.cfg.to_dict(), "versions": package_versions()}
+        atomic_write_bytes(out / "config.json", (json.dumps(config, indent=2) + "\n").encode())
+        self._progress = CsvLog(out / "progress.csv", PROGRESS_COLUMNS)
+        self._diagnostics = CsvLog(out / "diagnostics.csv", DIAGNOSTIC_COLUMNS)
+        if resume:
+            self._progress.repair(self.step)
+            self._diagnostics.repair(self.step)
+        if self.cfg.tensorboard:
+            from tensorboardX import SummaryWriter
+
+            self._tb = SummaryWriter(str(out / "tb"))
+
+    def close(self) -> None:
+        if self._tb is not None:
+            self._tb.close()
+            self._tb = None
+
+    def _scalar(self, tag: str, value: float) -> None:
+        if self._tb is not None and not math.isnan(value):
+            self._tb.add_scalar(tag, value, self.step)
+
+    # -- training -----------------------------------------------------------------------
+    def learn(self, steps: int | None = None) -> Agent:
+        """Train for ``steps`` more environment steps (default: up to ``cfg.steps`` in all)."""
+        cfg = self.cfg
+        target = self.step + steps if steps is not None else cfg.steps
+        if target <= self.step:
+            return self
+        env, learner = self.env, self.learner
+        low, high = learner.low, learner.high
+        half = learner.half_range
+        grad_shape = (cfg.update_every, cfg.critic_updates, cfg.batch_size)
+        start_wall, start_step = time.perf_counter(), self.step
+        wall_offset = self.wall_time
+        bar = None
+        if cfg.progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=target, initial=self.step, unit="step", dynamic_ncols=True)
+        try:
+            while self.step < target:
+                if self.obs is None:
+                    seed = cfg.seed if self.episodes == 0 else None
+                    self.obs, _ = env.reset(seed=seed)
+                    self.episode_return, self.episode_length = 0.0, 0
+                if self.step < cfg.start_steps:
+                    action = self.rng.uniform(low, high).astype(np.float32)
+                else:
+                    action = self._policy(np.asarray(self.obs, np.float32)[None])[0]
+                    noise = self.rng.normal(0.0, cfg.expl_noise, action.shape) * half
+                    action = np.clip(action + noise, low, high).astype(np.float32)
+                next_obs, reward, term, trunc, _ = env.step(action)
+                self.buffer.add(self.obs, action, reward, next_obs, term)
+                self.episode_return += float(reward)
+                self.episode_length += 1
+                self.step += 1
+                if term or trunc:
+                    self.episodes += 1
+                    self._returns_since_eval.append(self.episode_return)
+                    self._scalar("charts/episode_return", self.episode_return)
+                    self.obs = None
+                else:
+                    self.obs = next_obs
+
+                if self.step >= cfg.update_after and self.step % cfg.update_every == 0:
+                    self._update(grad_shape)
+                if self.step % cfg.log_every == 0:
+                    self._log_diagnostics()
+                if bar is not None and self.step % 100 == 0:
+                    bar.update(self.step - bar.n)
+                if self.step % cfg.eval_every == 0 or self.step == target:
+                    elapsed = time.perf_counter() - start_wall
+                    self.wall_time = wall_offset + elapsed
+                    sps = (self.step - start_step) / max(elapsed, 1e-9)
+                    self._evaluate_and_log(sps)
+                    if bar is not None:
+                        bar.set_postfix(sps=f"{sps:.0f}", eval=f"{self.last_eval[0]:.1f}")
+                    every = cfg.checkpoint_every or cfg.eval_every
+                    if self.out is not None and (
+                        self.step % every == 0 or self.step == target
+                    ):
+                        self.save_checkpoint()
+        finally:
+            if bar is not None:
+                bar.update(self.step - bar.n)
+                bar.close()
+            self.wall_time = wall_offset + time.perf_counter() - start_wall
+        return self
+
+    def _update(self, grad_shape: tuple[int, int, int]) -> None:
+        batches = self.buffer.sample(self.rng, grad_shape)
+        t0 = time.perf_counter()
+        self.state, metrics = self.learner.burst(self.state, batches)
+        metrics = jax.device_get(metrics)
+        elapsed_ms = (time.perf_counter() - t0) * 1e3
+        summary = summarize(metrics)
+        for name in ("critic_loss", "d_norm", "dpg_norm", "actor_objective"):
+            if math.isinf(summary[name]) or (
+                math.isnan(summary[name]) and (name == "critic_loss" or summary["actor_updates"])
+            ):
+                raise TrainingDiverged(
+                    f"training diverged at step {self.step}: {name} is {summary[name]} "
+                    "(the last good checkpoint is kept)"
+                )
+        n = summary.pop("actor_updates")
+        critic_only = {"critic_loss": summary.pop("critic_loss")}
+        for acc in (self._acc_log, self._acc_eval):
+            acc.add(critic_only, weight=grad_shape[0])
+            acc.add(summary, weight=n)
+        self._update_ms.add({"update_ms": elapsed_ms / grad_shape[0]}, weight=grad_shape[0])
+        self._refresh_policy()
+
+    def _log_diagnostics(self) -> None:
+        acc = self._acc_log
+        if not acc.counts:
+            return
+        row = {"step": self.step, "actor_updates": acc.counts.get("d_norm", 0)}
+        row.update({k: acc.mean(k) for k in _MEANED})
+        row["update_ms"] = self._update_ms.mean("update_ms")
+        if self._diagnostics is not None:
+            self._diagnostics.append(row)
+        for k in _MEANED:
+            group = "losses" if k in ("critic_loss", "actor_objective") else "stackelberg"
+            self._scalar(f"{group}/{k}", row[k])
+        self._scalar("charts/update_ms", row["update_ms"])
+        self._acc_log, self._update_ms = _Mean(), _Mean()
+
+    def _evaluate_and_log(self, sps: float) -> None:
+        mean, std = self.evaluate()
+        self.eval_index += 1
+        self.last_eval = (mean, std)
+        returns = self._returns_since_eval
+        row = {
+            "step": self.step,
+            "wall_time": self.wall_time,
+            "sps": sps,
+            "eval_return_mean": mean,
+            "eval_return_std": std,
+            "train_episode_return": float(np.mean(returns)) if returns else float("nan"),
+            **{k: self._acc_eval.mean(k) for k in PROGRESS_COLUMNS[6:]},
+        }
+        if self._progress is not None:
+            self._progress.append(row)
+        self._scalar("eval/return_mean", mean)
+        self._scalar("charts/SPS", sps)
+        self._returns_since_eval = []
+        self._acc_eval = _Mean()
+
+    # -- persistence --------------------------------------------------------------------
+    def _snapshot(self, include_buffer: bool) -> dict[str, Any]:
+        snap = {
+            "format": CHECKPOINT_FORMAT,
+            "config": self.cfg.to_dict(),
+            "state": jax.device_get(self.state),
+        }
+        if include_buffer:
+            snap.update(
+                buffer=self.buffer.state_dict(),
+                rng=self.rng.bit_generator.state,
+                env=envs.snapshot(self.env) if self.obs is not None else None,
+                obs=self.obs,
+                loop=dict(
+                    step=self.step,
+                    episodes=self.episodes,
+                    eval_index=self.eval_index,
+                    wall_time=self.wall_time,
+                    episode_return=self.episode_return,
+                    episode_length=self.episode_length,
+                    returns_since_eval=list(self._returns_since_eval),
+                    acc=(self._acc_log, self._acc_eval, self._update_ms),
+                ),
+            )
+        return snap
+
+    def save_checkpoint(self) -> None:
+        """Everything needed to resume, written atomically to ``out/checkpoint/state.pkl``."""
+        if self.out is None:
+            raise ConfigError("save_checkpoint: the agent has no run directory (attach one)")
+        atomic_pickle(self.out / "checkpoint" / "state.pkl", self._snapshot(include_buffer=True))
+
+    def save(self, path: str | Path, include_buffer: bool = False) -> None:
+        """Save configuration and parameters (and, optionally, the replay buffer and loop)."""
+        atomic_pickle(Path(path), self._snapshot(include_buffer))
+
+    def _restore_state(self, snap: dict[str, Any]) -> None:
+        template = self.learner.init(jax.random.PRNGKey(0))
+        leaves = jax.tree_util.tree_leaves(snap["state"])
+        treedef = jax.tree_util.tree_structure(template)
+        if treedef.num_leaves != len(leaves):
+            raise ConfigError("checkpoint does not match this configuration's networks")
+        self.state = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(x) for x in leaves])
+        self._refresh_policy()
+
+    def _load_checkpoint(self, path: Path) -> None:
+        snap = _read_snapshot(path)
+        saved, given = snap["config"], self.cfg.to_dict()
+        ignore = {"resume", "progress", "steps", "out", "tensorboard"}
+        diff = {k: (saved[k], given.get(k)) for k in saved if k not in ignore and saved[k] != given.get(k)}
+        if diff:
+            raise ConfigError(
+                f"--resume: the configuration differs from the checkpoint's: {diff} (saved, given)"
+            )
+        self._restore_state(snap)
+        self.buffer.load_state_dict(snap["buffer"])
+        self.rng.bit_generator.state = snap["rng"]
+        loop = snap["loop"]
+        self.step, self.episodes = loop["step"], loop["episodes"]
+        self.eval_index, self.wall_time = loop["eval_index"], loop["wall_time"]
+        self._returns_since_eval = list(loop["returns_since_eval"])
+        self._acc_log, self._acc_eval, self._update_ms = loop["acc"]
+        self.obs = None
+        if snap["obs"] is not None and snap["env"] is not None:
+            self.env.reset(seed=self.cfg.seed)
+            envs.restore(self.env, snap["env"])
+            self.obs = snap["obs"]
+            self.episode_return = loop["episode_return"]
+            self.episode_length = loop["episode_length"]
+        elif snap["obs"] is not None:
+            # No snapshot of this environment type: the interrupted episode is restarted.
+            self.env.reset(seed=self.cfg.seed + self.step)
+            self.obs = None
+
+
+def _read_snapshot(path: Path) -> dict[str, Any]:
+    import pickle
+
+    try:
+        with open(path, "rb") as f:
+            snap = pickle.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"no saved agent at {path}") from None
+    except Exception as exc:
+        raise ConfigError(f"{path} is not a stackrl checkpoint ({type(exc).__name__})") from None
+    if not isinstance(snap, dict) or snap.get("format") != CHECKPOINT_FORMAT:
+        raise ConfigError(f"{path} is not a stackrl checkpoint of format {CHECKPOINT_FORMAT}")
+    return snap
+
+
+def make(algo: str, env: Any = "InvertedPendulum-v5", seed: int = 0, **overrides: Any) -> Agent:
+    """Build an agent: ``make("fstd3", env="HalfCheetah-v5", seed=0, preset="paper")``.
+
+    ``env`` is a registered id; ``overrides`` are any :class:`Config` fields.
+    """
+    preset = overrides.pop("preset", "standard")
+    if isinstance(env, str):
+        cfg = resolve(algo, preset, env=env, seed=seed, **overrides)
+        return Agent(cfg)
+    cfg = resolve(algo, preset, env=getattr(getattr(env, "spec", None), "id", None) or "custom",
+                  seed=seed, **overrides)
+    return Agent(cfg, env=envs.check_spaces(env, cfg.env))
+
+
+def load(path: str | Path, env: Any = None) -> Agent:
+    """Load an agent saved with :meth:`Agent.save`, a checkpoint file, or a run directory."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "checkpoint" / "state.pkl"
+    snap = _read_snapshot(path)
+    cfg = Config.from_dict(snap["config"])
+    agent = Agent(cfg, env=env)
+    agent._restore_state(snap)
+    return agent

@@ -1,0 +1,95 @@
+"""Environment creation, checks of the spaces, and snapshots of the environment state."""
+
+from __future__ import annotations
+
+import pickle
+import warnings
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from stackrl.algos.config import ConfigError
+
+
+def make_env(env_id: str) -> gym.Env:
+    """``gym.make(env_id)`` with a bounded continuous action space checked, and observations
+    flattened where they are a Dict/Tuple of Boxes. Raises ConfigError with a clear message."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            env = gym.make(env_id)
+    except gym.error.Error as exc:
+        raise ConfigError(f"--env={env_id!r}: unknown or unavailable environment ({exc})") from None
+    except Exception as exc:  # a registered env that fails to build (missing dependency, ...)
+        raise ConfigError(f"--env={env_id!r}: could not be created: {type(exc).__name__}: {exc}") from None
+    return check_spaces(env, env_id)
+
+
+def check_spaces(env: gym.Env, name: str) -> gym.Env:
+    space = env.action_space
+    if not isinstance(space, gym.spaces.Box):
+        env.close()
+        raise ConfigError(
+            f"--env={name!r}: action space is {type(space).__name__}; stackrl needs a bounded "
+            "continuous Box action space"
+        )
+    if not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
+        env.close()
+        raise ConfigError(
+            f"--env={name!r}: action space {space} is unbounded; a bounded Box is required "
+            "(wrap it with gymnasium.wrappers.ClipAction or RescaleAction)"
+        )
+    if len(space.shape) != 1:
+        env.close()
+        raise ConfigError(f"--env={name!r}: action space must be a 1-d Box, got shape {space.shape}")
+    obs_space = env.observation_space
+    if isinstance(obs_space, gym.spaces.Box) and len(obs_space.shape) == 1:
+        return env
+    try:
+        return gym.wrappers.FlattenObservation(env)
+    except Exception:
+        env.close()
+        raise ConfigError(
+            f"--env={name!r}: observation space {obs_space} cannot be flattened to a vector"
+        ) from None
+
+
+def _wrapper_chain(env: gym.Env):
+    while True:
+        yield env
+        if not hasattr(env, "env"):
+            return
+        env = env.env
+
+
+def snapshot(env: gym.Env) -> dict[str, Any] | None:
+    """The environment's full state where stackrl knows how to take it (MuJoCo envs), else None.
+
+    A snapshot holds the simulator state (``MjData``), the env's RNG and the time-limit
+    counter, so that a resumed run continues the same episode bit for bit.
+    """
+    base = env.unwrapped
+    data = getattr(base, "data", None)
+    if data is None or type(data).__name__ != "MjData":
+        return None
+    elapsed = [getattr(w, "_elapsed_steps", None) for w in _wrapper_chain(env)]
+    rng = getattr(base, "_np_random", None)
+    return {
+        "mjdata": pickle.dumps(data),
+        "elapsed": elapsed,
+        "np_random": None if rng is None else rng.bit_generator.state,
+    }
+
+
+def restore(env: gym.Env, snap: dict[str, Any]) -> None:
+    """Put a snapshot from :func:`snapshot` back into a freshly reset env of the same id."""
+    import mujoco
+
+    base = env.unwrapped
+    mujoco.mj_copyData(base.data, base.model, pickle.loads(snap["mjdata"]))
+    for wrapper, value in zip(_wrapper_chain(env), snap["elapsed"], strict=False):
+        if value is not None and hasattr(wrapper, "_elapsed_steps"):
+            wrapper._elapsed_steps = value
+    if snap["np_random"] is not None:
+        base.np_random.bit_generator.state = snap["np_random"]
