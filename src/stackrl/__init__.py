@@ -1,10 +1,10 @@
 """stackrl: Stackelberg deterministic actor-critic (DDPG, TD3 and their Stackelberg variants).
 
-    import stackrl
-    agent = stackrl.make("fstd3", env="InvertedPendulum-v5", seed=0, preset="paper")
-    agent.learn(20_000)
-    agent.save("fstd3.pkl")
-    agent = stackrl.load("fstd3.pkl")
+import stackrl
+agent = stackrl.make("fstd3", env="InvertedPendulum-v5", seed=0, preset="paper")
+agent.learn(20_000)
+agent.save("fstd3.pkl")
+agent = stackrl.load("fstd3.pkl")
 """
 
 from stackrl.algos.config import ALGOS, HYPER_PRESETS, Config, ConfigError, resolve

@@ -1,8 +1,8 @@
 """Command-line entry points. No logic of its own: it parses, then calls the library.
 
-    stackrl train --algo fstd3 --env HalfCheetah-v5 --preset paper --seed 0 --steps 300000
-    stackrl evaluate runs/HalfCheetah-v5/fstd3/seed-0 --episodes 10
-    stackrl list
+stackrl train --algo fstd3 --env HalfCheetah-v5 --preset paper --seed 0 --steps 300000
+stackrl evaluate runs/HalfCheetah-v5/fstd3/seed-0 --episodes 10
+stackrl list
 """
 
 from __future__ import annotations
@@ -124,8 +124,10 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     command, rest = argv[0], argv[1:]
     if command not in COMMANDS:
-        print(f"stackrl: error: unknown command {command!r}; choose one of {', '.join(COMMANDS)}",
-              file=sys.stderr)
+        print(
+            f"stackrl: error: unknown command {command!r}; choose one of {', '.join(COMMANDS)}",
+            file=sys.stderr,
+        )
         return 2
 
     from stackrl.algos.config import ConfigError
@@ -139,6 +141,8 @@ def main(argv: list[str] | None = None) -> int:
     except TrainingDiverged as exc:
         print(f"stackrl {command}: {exc}", file=sys.stderr)
         return 3
+    except SystemExit as exc:  # argument parsers exit 2 after printing their message
+        return exc.code if isinstance(exc.code, int) else 2
     except KeyboardInterrupt:
         print(f"stackrl {command}: interrupted; rerun with --resume to continue", file=sys.stderr)
         return 130

@@ -91,9 +91,7 @@ def reference_direction(
     estimator="per-sample",
     sign=-1.0,
 ):
-    (gt, gw, k1, k2), ut = dense_matrices(
-        q_fn, pi_fn, theta, w, obs, targets, curvature, estimator
-    )
+    (gt, gw, k1, k2), ut = dense_matrices(q_fn, pi_fn, theta, w, obs, targets, curvature, estimator)
     if curvature == "none":
         return ut(jnp.asarray(gt))
     if solver == "block":
@@ -121,8 +119,8 @@ def listing_transcription(q_fn, pi_fn, theta, w, obs):
     k_1 = 2 * np.transpose(dq_dw_vec) @ dq_dtheta_vec
     k_2_dia = 2 * dq_dw_vec * dq_dw_vec
     rec_k_2_dia = np.reciprocal(k_2_dia + 1e-5)
-    dq_dtheta_stack = (
-        np.transpose(dq_dtheta_vec) + np.transpose(k_1) * rec_k_2_dia @ np.transpose(dq_dw_vec)
+    dq_dtheta_stack = np.transpose(dq_dtheta_vec) + np.transpose(k_1) * rec_k_2_dia @ np.transpose(
+        dq_dw_vec
     )
     para_grad = dq_dtheta_stack[:, 0]
     return ut(jnp.asarray(-para_grad))

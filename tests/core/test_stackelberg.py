@@ -21,9 +21,9 @@ def actor_direction(q, pi, theta, w, obs, y, **options):
 
 
 def actor_direction_and_info(q, pi, theta, w, obs, y, **options):
-    return jax.jit(
-        lambda *a: stackelberg.actor_direction_and_info(q, pi, *a, **options)
-    )(theta, w, obs, y)
+    return jax.jit(lambda *a: stackelberg.actor_direction_and_info(q, pi, *a, **options))(
+        theta, w, obs, y
+    )
 
 
 _cache = {}
@@ -32,9 +32,7 @@ _cache = {}
 def _jitted(q, pi, options):
     key = (q, pi, options)
     if key not in _cache:
-        _cache[key] = jax.jit(
-            lambda *a: stackelberg.actor_direction(q, pi, *a, **dict(options))
-        )
+        _cache[key] = jax.jit(lambda *a: stackelberg.actor_direction(q, pi, *a, **dict(options)))
     return _cache[key]
 
 
@@ -125,7 +123,14 @@ def test_property3_gauss_newton_exact_vanishes_when_w_overparameterizes_batch(se
     for damping in [1e-2, 1e-5, 1e-8, 1e-11]:
         d = flat(
             actor_direction(
-                q_fn, pi_fn, theta, w, obs, y, curvature="gauss-newton", solver="exact",
+                q_fn,
+                pi_fn,
+                theta,
+                w,
+                obs,
+                y,
+                curvature="gauss-newton",
+                solver="exact",
                 damping=damping,
             )
         )
@@ -139,14 +144,16 @@ def test_property3_gauss_newton_exact_vanishes_when_w_overparameterizes_batch(se
 def test_property4_listing_is_rescaled_dpg_and_matches_transcription(batch, seed):
     theta, w, obs, y = make_problem(seed, batch=batch)
     listing = dict(
-        curvature="gauss-newton", estimator="batch-mean", solver="block", block_size=1,
-        damping=1e-5, sign=1.0,
+        curvature="gauss-newton",
+        estimator="batch-mean",
+        solver="block",
+        block_size=1,
+        damping=1e-5,
+        sign=1.0,
     )
     d = actor_direction(q_fn, pi_fn, theta, w, obs, y, **listing)
     dpg = flat(actor_direction(q_fn, pi_fn, theta, w, obs, y, curvature="none"))
-    _, m = jax.grad(
-        lambda t, w_: jnp.mean(q_fn(w_, obs, pi_fn(t, obs))), argnums=(0, 1)
-    )(theta, w)
+    _, m = jax.grad(lambda t, w_: jnp.mean(q_fn(w_, obs, pi_fn(t, obs))), argnums=(0, 1))(theta, w)
     m = flat(m)
     factor = 1.0 + np.sum(2 * m**2 / (2 * m**2 + 1e-5))
     np.testing.assert_allclose(flat(d), dpg * factor, rtol=1e-9, atol=1e-14)

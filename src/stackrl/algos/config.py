@@ -166,9 +166,7 @@ _HESS_BD = dict(
 _GN_BLOCK = dict(
     curvature="gauss-newton", solver="block", block_size=1, estimator="per-sample", sign=-1.0
 )
-_GN_CG = dict(
-    curvature="gauss-newton", solver="cg", cg_iters=5, estimator="per-sample", sign=-1.0
-)
+_GN_CG = dict(curvature="gauss-newton", solver="cg", cg_iters=5, estimator="per-sample", sign=-1.0)
 _LISTING = dict(
     curvature="gauss-newton",
     solver="block",
@@ -189,7 +187,9 @@ class AlgoPreset:
 ALGOS: dict[str, AlgoPreset] = {
     p.name: p
     for p in [
-        AlgoPreset("ddpg", "DDPG (Spinning Up): one critic, no target smoothing", {**_DDPG, **_NONE}),
+        AlgoPreset(
+            "ddpg", "DDPG (Spinning Up): one critic, no target smoothing", {**_DDPG, **_NONE}
+        ),
         AlgoPreset(
             "td3", "TD3 (Fujimoto et al.): twin critics, smoothing, delay 2", {**_TD3, **_NONE}
         ),
@@ -198,13 +198,17 @@ ALGOS: dict[str, AlgoPreset] = {
             "DDPG, two time scales: 10 critic updates per actor update",
             {**_DDPG, **_NONE, "critic_updates": 10},
         ),
-        AlgoPreset("sddpg", "Stackelberg DDPG: exact Hessian, dense solve", {**_DDPG, **_HESS_EXACT}),
+        AlgoPreset(
+            "sddpg", "Stackelberg DDPG: exact Hessian, dense solve", {**_DDPG, **_HESS_EXACT}
+        ),
         AlgoPreset("std3", "Stackelberg TD3: exact Hessian, dense solve", {**_TD3, **_HESS_EXACT}),
         AlgoPreset("sddpg-cg", "SDDPG with 5 CG iterations on the Hessian", {**_DDPG, **_HESS_CG}),
         AlgoPreset("std3-cg", "STD3 with 5 CG iterations on the Hessian", {**_TD3, **_HESS_CG}),
         AlgoPreset("sddpg-bd", "SDDPG with the Hessian's diagonal (o=1)", {**_DDPG, **_HESS_BD}),
         AlgoPreset(
-            "fsddpg", "Fast SDDPG (Eq. 7): Gauss-Newton, per-sample, diagonal", {**_DDPG, **_GN_BLOCK}
+            "fsddpg",
+            "Fast SDDPG (Eq. 7): Gauss-Newton, per-sample, diagonal",
+            {**_DDPG, **_GN_BLOCK},
         ),
         AlgoPreset(
             "fstd3", "Fast STD3 (Eq. 7): Gauss-Newton, per-sample, diagonal", {**_TD3, **_GN_BLOCK}
@@ -236,7 +240,9 @@ def resolve(algo: str, preset: str = "standard", **overrides: Any) -> Config:
     if unknown:
         raise ConfigError(f"unknown config fields {unknown}; valid fields: {sorted(names)}")
     data = {**HYPER_PRESETS[preset], **ALGOS[algo].settings, **overrides}
-    cfg = Config(algo=algo, preset=preset, **{k: v for k, v in data.items() if k not in ("algo", "preset")})
+    cfg = Config(
+        algo=algo, preset=preset, **{k: v for k, v in data.items() if k not in ("algo", "preset")}
+    )
     validate(cfg)
     return cfg
 

@@ -211,9 +211,7 @@ def actor_direction_and_info(
 
         if solver == "cg":
             _, hvp = jax.linearize(lambda wf: grad_w_l(theta_flat, wf), w_flat)
-            x, cg_residual = conjugate_gradient(
-                lambda v: hvp(v) + damping * v, grad_w_j, cg_iters
-            )
+            x, cg_residual = conjugate_gradient(lambda v: hvp(v) + damping * v, grad_w_j, cg_iters)
         else:
             hessian = jax.hessian(loss_l, argnums=1)(theta_flat, w_flat)
             if solver == "exact":

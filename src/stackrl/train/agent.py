@@ -1,9 +1,9 @@
 """The training loop (collect, update, evaluate, log, checkpoint) behind an SB3-shaped API.
 
-    agent = stackrl.make("td3", env="HalfCheetah-v5", seed=0, preset="paper")
-    agent.learn(100_000)
-    agent.save("td3.pkl"); agent = stackrl.load("td3.pkl")
-    action = agent.act(obs)
+agent = stackrl.make("td3", env="HalfCheetah-v5", seed=0, preset="paper")
+agent.learn(100_000)
+agent.save("td3.pkl"); agent = stackrl.load("td3.pkl")
+action = agent.act(obs)
 """
 
 from __future__ import annotations
@@ -248,9 +248,7 @@ class Agent:
                     if bar is not None:
                         bar.set_postfix(sps=f"{sps:.0f}", eval=f"{self.last_eval[0]:.1f}")
                     every = cfg.checkpoint_every or cfg.eval_every
-                    if self.out is not None and (
-                        self.step % every == 0 or self.step == target
-                    ):
+                    if self.out is not None and (self.step % every == 0 or self.step == target):
                         self.save_checkpoint()
         finally:
             if bar is not None:
@@ -367,7 +365,11 @@ class Agent:
         snap = _read_snapshot(path)
         saved, given = snap["config"], self.cfg.to_dict()
         ignore = {"resume", "progress", "steps", "out", "tensorboard"}
-        diff = {k: (saved[k], given.get(k)) for k in saved if k not in ignore and saved[k] != given.get(k)}
+        diff = {
+            k: (saved[k], given.get(k))
+            for k in saved
+            if k not in ignore and saved[k] != given.get(k)
+        }
         if diff:
             raise ConfigError(
                 f"--resume: the configuration differs from the checkpoint's: {diff} (saved, given)"
@@ -389,6 +391,11 @@ class Agent:
             self.episode_length = loop["episode_length"]
         elif snap["obs"] is not None:
             # No snapshot of this environment type: the interrupted episode is restarted.
+            print(
+                f"stackrl: resuming at step {self.step}: {self.cfg.env} has no state snapshot, "
+                "so the interrupted training episode restarts",
+                file=sys.stderr,
+            )
             self.env.reset(seed=self.cfg.seed + self.step)
             self.obs = None
 
@@ -417,8 +424,13 @@ def make(algo: str, env: Any = "InvertedPendulum-v5", seed: int = 0, **overrides
     if isinstance(env, str):
         cfg = resolve(algo, preset, env=env, seed=seed, **overrides)
         return Agent(cfg)
-    cfg = resolve(algo, preset, env=getattr(getattr(env, "spec", None), "id", None) or "custom",
-                  seed=seed, **overrides)
+    cfg = resolve(
+        algo,
+        preset,
+        env=getattr(getattr(env, "spec", None), "id", None) or "custom",
+        seed=seed,
+        **overrides,
+    )
     return Agent(cfg, env=envs.check_spaces(env, cfg.env))
 
 

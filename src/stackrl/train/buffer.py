@@ -34,7 +34,9 @@ class ReplayBuffer:
     def sample(self, rng: np.random.Generator, shape: tuple[int, ...]) -> Batch:
         """A batch whose leading axes are ``shape`` (e.g. ``(G, C, B)``)."""
         idx = rng.integers(0, self.size, size=shape)
-        return Batch(self.obs[idx], self.act[idx], self.rew[idx], self.next_obs[idx], self.term[idx])
+        return Batch(
+            self.obs[idx], self.act[idx], self.rew[idx], self.next_obs[idx], self.term[idx]
+        )
 
     _FIELDS = ("obs", "act", "rew", "next_obs", "term")
 

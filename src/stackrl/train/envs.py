@@ -22,7 +22,9 @@ def make_env(env_id: str) -> gym.Env:
     except gym.error.Error as exc:
         raise ConfigError(f"--env={env_id!r}: unknown or unavailable environment ({exc})") from None
     except Exception as exc:  # a registered env that fails to build (missing dependency, ...)
-        raise ConfigError(f"--env={env_id!r}: could not be created: {type(exc).__name__}: {exc}") from None
+        raise ConfigError(
+            f"--env={env_id!r}: could not be created: {type(exc).__name__}: {exc}"
+        ) from None
     return check_spaces(env, env_id)
 
 
@@ -42,7 +44,9 @@ def check_spaces(env: gym.Env, name: str) -> gym.Env:
         )
     if len(space.shape) != 1:
         env.close()
-        raise ConfigError(f"--env={name!r}: action space must be a 1-d Box, got shape {space.shape}")
+        raise ConfigError(
+            f"--env={name!r}: action space must be a 1-d Box, got shape {space.shape}"
+        )
     obs_space = env.observation_space
     if isinstance(obs_space, gym.spaces.Box) and len(obs_space.shape) == 1:
         return env

@@ -1,0 +1,55 @@
+"""`make demo`: TD3 and FSTD3 on InvertedPendulum-v5 with the same seed, one plot of both.
+
+Reruns resume what is already in ``--out`` (a finished run is not trained again).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import stackrl
+from stackrl.experiments.plots import plot_learning_curves
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--out", default="runs/demo")
+    parser.add_argument("--env", default="InvertedPendulum-v5")
+    parser.add_argument("--algos", default="td3,fstd3")
+    parser.add_argument("--preset", default="paper")
+    parser.add_argument("--steps", type=int, default=30_000)
+    parser.add_argument("--seed", type=int, default=0)
+    ns = parser.parse_args(argv)
+    out = Path(ns.out)
+    runs = {}
+    for algo in ns.algos.split(","):
+        run = out / algo
+        agent = stackrl.make(
+            algo,
+            env=ns.env,
+            seed=ns.seed,
+            preset=ns.preset,
+            steps=ns.steps,
+            start_steps=2_000,
+            eval_every=2_000,
+            eval_episodes=5,
+        )
+        resume = (run / "checkpoint" / "state.pkl").exists()
+        agent.attach(run, resume=resume)
+        print(f"== {algo} ({ns.preset} preset) on {ns.env}, seed {ns.seed}, {ns.steps} steps")
+        agent.learn()
+        agent.close()
+        mean, std = agent.evaluate(10, seed=ns.seed + 20_000)
+        print(f"   {algo}: final evaluation return {mean:.1f} +- {std:.1f} (10 episodes)")
+        runs[algo] = run
+    png = plot_learning_curves(
+        runs, out / "learning_curves.png", title=f"{ns.env}, seed {ns.seed}, {ns.preset} preset"
+    )
+    print(f"learning curves: {png}")
+    print("per-update diagnostics (|D|, |dJ/dtheta|, cos, critic residual): */diagnostics.csv")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

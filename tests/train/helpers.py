@@ -1,0 +1,34 @@
+from __future__ import annotations
+
+import numpy as np
+
+import stackrl
+
+# Small, fast settings: the paper preset (16x16, update bursts of 50), short warm-up.
+FAST = dict(
+    preset="paper",
+    progress=False,
+    tensorboard=False,
+    start_steps=500,
+    update_after=500,
+    eval_every=1000,
+    eval_episodes=2,
+    log_every=500,
+)
+
+
+def fast_agent(algo="td3", seed=0, **overrides):
+    return stackrl.make(algo, env="InvertedPendulum-v5", seed=seed, **{**FAST, **overrides})
+
+
+def leaves(tree):
+    import jax
+
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
+
+
+def read_rows(path):
+    with open(path) as f:
+        lines = f.read().strip().split("\n")
+    header = lines[0].split(",")
+    return [dict(zip(header, line.split(","), strict=True)) for line in lines[1:]]

@@ -1,0 +1,76 @@
+"""Bad input exits with status 2 and a one-line message, and writes nothing."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from stackrl.cli import main
+
+FAST = ["--preset", "paper", "--no-progress", "--no-tensorboard"]
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--algo", "nope"], "valid algorithms: ddpg, td3"),
+        (["--env", "NoSuchEnv-v0"], "unknown or unavailable environment"),
+        (["--env", "CartPole-v1"], "bounded continuous Box"),
+        (["--env", "StackrlUnbounded-v0"], "unbounded"),
+        (["--steps", "0"], "--steps=0"),
+        (["--steps", "-3"], "--steps=-3"),
+        (["--batch-size", "0"], "--batch-size=0"),
+        (["--batch-size", "2000000"], "larger than --buffer-size"),
+        (["--actor-lr", "0"], "--actor-lr"),
+        (["--damping", "-1"], "--damping"),
+        (["--block-size", "0"], "--block-size"),
+        (["--cg-iters", "0"], "--cg-iters"),
+        (["--preset", "huge"], "valid presets"),
+        (["--curvature", "hessian", "--estimator", "batch-mean"], "batch-mean"),
+    ],
+)
+def test_bad_train_input(tmp_path, capsys, args, needle):
+    out = tmp_path / "run"
+    code = main(["train", *FAST, "--out", str(out), *args])
+    err = capsys.readouterr().err.strip()
+    assert code == 2
+    assert needle in err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_resume_without_checkpoint(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", *FAST, "--out", str(out), "--resume"]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_existing_out_is_never_overwritten(tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "precious.txt").write_text("keep me")
+    assert main(["train", *FAST, "--out", str(out)]) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == ["precious.txt"]
+    assert (out / "precious.txt").read_text() == "keep me"
+
+
+def test_unknown_command_and_missing_evaluate_dir(tmp_path, capsys):
+    assert main(["fly"]) == 2
+    assert main(["evaluate", str(tmp_path / "none")]) == 2
+    err = capsys.readouterr().err
+    assert "unknown command" in err and "no saved agent" in err
+
+
+def test_console_script_exit_status_and_no_traceback(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "stackrl.cli", "train", "--algo", "nope"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert proc.returncode == 2
+    assert "Traceback" not in proc.stderr and "valid algorithms" in proc.stderr
