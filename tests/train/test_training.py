@@ -128,3 +128,41 @@ def test_td3_standard_solves_inverted_pendulum_within_20k_steps(seed):
         agent.learn(2000)
         best = max(best, agent.last_eval[0])
     assert best >= 900, f"best evaluation return {best} after {agent.step} steps"
+
+
+def test_cli_train_writes_run_directory_and_evaluate_reads_it(tmp_path, capsys):
+    import json
+
+    from stackrl.cli import main
+    from stackrl.train.agent import PROGRESS_COLUMNS
+
+    out = tmp_path / "run"
+    args = ["train", "--algo", "fstd3", "--preset", "paper", "--steps", "1500", "--no-progress"]
+    args += ["--start-steps", "500", "--update-after", "500", "--eval-every", "500"]
+    args += ["--eval-episodes", "2", "--out", str(out)]
+    assert main(args) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["config"]["algo"] == "fstd3" and config["config"]["actor_hidden"] == [16, 16]
+    assert config["config"]["curvature"] == "gauss-newton" and "jax" in config["versions"]
+    rows = read_rows(out / "progress.csv")
+    assert list(rows[0]) == PROGRESS_COLUMNS
+    assert [r["step"] for r in rows] == ["500", "1000", "1500"]
+    assert any(p.name.startswith("events") for p in (out / "tb").iterdir())
+    assert (out / "checkpoint" / "state.pkl").exists()
+    capsys.readouterr()
+    assert main(["evaluate", str(out), "--episodes", "3"]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    assert last.startswith("mean_return=") and "std_return=" in last
+    assert main(["evaluate", str(out), "--episodes", "2", "--json"]) == 0
+    result = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert set(result) == {"mean_return", "std_return", "episodes"}
+    # Resuming a finished run with a larger --steps continues the same files.
+    longer = [a if a != "1500" else "2500" for a in args]
+    assert main([*longer, "--resume"]) == 0
+    assert [r["step"] for r in read_rows(out / "progress.csv")] == [
+        "500",
+        "1000",
+        "1500",
+        "2000",
+        "2500",
+    ]

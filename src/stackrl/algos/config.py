@@ -97,6 +97,11 @@ class Config:
     """Write TensorBoard events beside the CSV files."""
     progress: bool = True
     """Show a progress bar."""
+    on_divergence: str = "stop"
+    """On a NaN/Inf loss, direction or parameter: `stop` (keep the last good checkpoint) or
+    `rollback` (reload it, halve the actor step size, raise the damping 10x, go on)."""
+    max_rollbacks: int = 3
+    """Rollbacks allowed before a divergence stops the run."""
     out: str | None = None
     """Run directory; defaults to runs/ENV/ALGO/seed-SEED."""
     resume: bool = False
@@ -314,6 +319,9 @@ def validate(cfg: Config) -> None:
             "--estimator=batch-mean is only defined with --curvature=gauss-newton "
             f"(got --curvature={cfg.curvature})"
         )
+    if cfg.on_divergence not in ("stop", "rollback"):
+        raise ConfigError(f"--on-divergence={cfg.on_divergence!r}: choose one of stop, rollback")
+    _int(cfg, "max_rollbacks", 0)
     _int(cfg, "block_size", 1)
     _int(cfg, "cg_iters", 1)
     if cfg.batch_size > cfg.buffer_size:

@@ -211,8 +211,14 @@ class Learner:
         return state, dict(critic_loss=jnp.mean(losses), actor_updated=updated, **metrics)
 
     def _burst(self, state: TrainState, batches: Batch):
-        """Scan :meth:`_grad_step` over the leading axis of ``batches`` ``(G, C, B, ...)``."""
-        return jax.lax.scan(self._grad_step, state, batches)
+        """Scan :meth:`_grad_step` over the leading axis of ``batches`` ``(G, C, B, ...)``.
+
+        ``metrics["params_finite"]`` says whether every actor and critic parameter is finite
+        after the burst."""
+        state, metrics = jax.lax.scan(self._grad_step, state, batches)
+        leaves = jax.tree_util.tree_leaves((state.actor, state.critic))
+        metrics["params_finite"] = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+        return state, metrics
 
 
 def summarize(metrics: dict[str, np.ndarray]) -> dict[str, float]:

@@ -8,6 +8,7 @@ action = agent.act(obs)
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import platform
@@ -120,6 +121,7 @@ class Agent:
         self._diagnostics: CsvLog | None = None
         self._tb = None
         self.last_eval: tuple[float, float] | None = None
+        self.rollbacks = 0
         self._refresh_policy()
 
     # -- acting ------------------------------------------------------------------------
@@ -170,8 +172,7 @@ class Agent:
             )
         out.mkdir(parents=True, exist_ok=True)
         self.out = out
-        config = {"config": self.cfg.to_dict(), "versions": package_versions()}
-        atomic_write_bytes(out / "config.json", (json.dumps(config, indent=2) + "\n").encode())
+        self._write_config()
         self._progress = CsvLog(out / "progress.csv", PROGRESS_COLUMNS)
         self._diagnostics = CsvLog(out / "diagnostics.csv", DIAGNOSTIC_COLUMNS)
         if resume:
@@ -181,6 +182,11 @@ class Agent:
             from tensorboardX import SummaryWriter
 
             self._tb = SummaryWriter(str(out / "tb"))
+
+    def _write_config(self) -> None:
+        config = {"config": self.cfg.to_dict(), "versions": package_versions()}
+        data = (json.dumps(config, indent=2) + "\n").encode()
+        atomic_write_bytes(self.out / "config.json", data)
 
     def close(self) -> None:
         if self._tb is not None:
@@ -264,14 +270,10 @@ class Agent:
         metrics = jax.device_get(metrics)
         elapsed_ms = (time.perf_counter() - t0) * 1e3
         summary = summarize(metrics)
-        for name in ("critic_loss", "d_norm", "dpg_norm", "actor_objective"):
-            if math.isinf(summary[name]) or (
-                math.isnan(summary[name]) and (name == "critic_loss" or summary["actor_updates"])
-            ):
-                raise TrainingDiverged(
-                    f"training diverged at step {self.step}: {name} is {summary[name]} "
-                    "(the last good checkpoint is kept)"
-                )
+        problem = _divergence(summary, bool(metrics["params_finite"]))
+        if problem is not None:
+            self._diverged(problem)
+            return
         n = summary.pop("actor_updates")
         critic_only = {"critic_loss": summary.pop("critic_loss")}
         for acc in (self._acc_log, self._acc_eval):
@@ -279,6 +281,33 @@ class Agent:
             acc.add(summary, weight=n)
         self._update_ms.add({"update_ms": elapsed_ms / grad_shape[0]}, weight=grad_shape[0])
         self._refresh_policy()
+
+    def _diverged(self, problem: str) -> None:
+        """Stop, or roll back to the last checkpoint with a smaller step / more damping."""
+        where = f"training diverged at step {self.step}: {problem}"
+        ckpt = None if self.out is None else self.out / "checkpoint" / "state.pkl"
+        if self.cfg.on_divergence != "rollback" or self.rollbacks >= self.cfg.max_rollbacks:
+            kept = f"; the last good checkpoint is {ckpt}" if ckpt and ckpt.exists() else ""
+            raise TrainingDiverged(where + kept)
+        if ckpt is None or not ckpt.exists():
+            raise TrainingDiverged(where + "; no checkpoint to roll back to")
+        old = self.cfg
+        changes = {"actor_lr": old.actor_lr / 2}
+        if old.is_stackelberg:
+            changes["damping"] = max(old.damping * 10, 1e-8)
+        self.cfg = dataclasses.replace(old, **changes)
+        self.learner = Learner(
+            self.cfg, self.obs_dim, self.env.action_space.low, self.env.action_space.high
+        )
+        self._load_checkpoint(ckpt, check_config=False)
+        self.rollbacks += 1
+        said = ", ".join(f"{k} {getattr(old, k):g} -> {v:g}" for k, v in changes.items())
+        message = f"stackrl: {where}; rolled back to step {self.step} with {said}"
+        print(message, file=sys.stderr)
+        if self.out is not None:
+            with open(self.out / "divergence.log", "a") as f:
+                f.write(message + "\n")
+            self._write_config()
 
     def _log_diagnostics(self) -> None:
         acc = self._acc_log
@@ -337,6 +366,7 @@ class Agent:
                     episode_return=self.episode_return,
                     episode_length=self.episode_length,
                     returns_since_eval=list(self._returns_since_eval),
+                    rollbacks=self.rollbacks,
                     acc=(self._acc_log, self._acc_eval, self._update_ms),
                 ),
             )
@@ -361,10 +391,21 @@ class Agent:
         self.state = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(x) for x in leaves])
         self._refresh_policy()
 
-    def _load_checkpoint(self, path: Path) -> None:
+    def _load_checkpoint(self, path: Path, check_config: bool = True) -> None:
         snap = _read_snapshot(path)
         saved, given = snap["config"], self.cfg.to_dict()
+        if not check_config:
+            saved = given
         ignore = {"resume", "progress", "steps", "out", "tensorboard"}
+        rolled_back = snap.get("loop", {}).get("rollbacks", 0)
+        if rolled_back and check_config:
+            # A rollback changed these on purpose; the checkpoint's values win.
+            ignore |= {"actor_lr", "damping"}
+            self.cfg = dataclasses.replace(
+                self.cfg, actor_lr=saved["actor_lr"], damping=saved["damping"]
+            )
+            act_space = self.env.action_space
+            self.learner = Learner(self.cfg, self.obs_dim, act_space.low, act_space.high)
         diff = {
             k: (saved[k], given.get(k))
             for k in saved
@@ -381,6 +422,7 @@ class Agent:
         self.step, self.episodes = loop["step"], loop["episodes"]
         self.eval_index, self.wall_time = loop["eval_index"], loop["wall_time"]
         self._returns_since_eval = list(loop["returns_since_eval"])
+        self.rollbacks = max(self.rollbacks, loop.get("rollbacks", 0))
         self._acc_log, self._acc_eval, self._update_ms = loop["acc"]
         self.obs = None
         if snap["obs"] is not None and snap["env"] is not None:
@@ -398,6 +440,22 @@ class Agent:
             )
             self.env.reset(seed=self.cfg.seed + self.step)
             self.obs = None
+
+
+def _divergence(summary: dict[str, float], params_finite: bool) -> str | None:
+    """Name the first non-finite quantity of a burst, or None."""
+    if not params_finite:
+        return "a parameter of the actor or critic is NaN or Inf"
+    checks = ["critic_loss"] + (
+        ["actor_objective", "d_norm", "dpg_norm"] if summary["actor_updates"] else []
+    )
+    for name in checks:
+        if not math.isfinite(summary[name]):
+            label = {"d_norm": "the actor direction |D|", "dpg_norm": "the DPG gradient"}.get(
+                name, name
+            )
+            return f"{label} is {summary[name]}"
+    return None
 
 
 def _read_snapshot(path: Path) -> dict[str, Any]:
