@@ -19,6 +19,8 @@ commands:
   train      train an agent (stackrl train --help lists every config field)
   evaluate   evaluate a trained run: stackrl evaluate DIR [--episodes N] [--json]
   list       list algorithms and hyper-parameter presets
+  toy        toy examples of Sec. 6.1: stackrl toy --example {1,2} --method {ddpg,sddpg,fsddpg,all}
+  toy-rate   Theorem 1 constants at a toy's optimum: stackrl toy-rate --example {1,2}
 """
 
 
@@ -110,10 +112,24 @@ def cmd_list(args: list[str]) -> int:
     return 0
 
 
+def cmd_toy(args: list[str]) -> int:
+    from stackrl.experiments import toys
+
+    return toys.cmd_toy(args)
+
+
+def cmd_toy_rate(args: list[str]) -> int:
+    from stackrl.experiments import toys
+
+    return toys.cmd_toy_rate(args)
+
+
 COMMANDS: dict[str, Callable[[list[str]], int]] = {
     "train": cmd_train,
     "evaluate": cmd_evaluate,
     "list": cmd_list,
+    "toy": cmd_toy,
+    "toy-rate": cmd_toy_rate,
 }
 
 
