@@ -233,7 +233,7 @@ def test_cli_toy_single_method(tmp_path):
     assert len(rows) == 8
     assert (float(rows[0]["theta"]), float(rows[0]["w"])) == (2.0, 2.0)
     want = python_simulation(2, "fsddpg", 7, 0.1, 0.1, 0.1, False)
-    np.testing.assert_allclose([float(r["w"]) for r in rows], want[:, 1], rtol=1e-12)
+    np.testing.assert_allclose([float(r["w"]) for r in rows], want[:, 1], rtol=1e-10)
     for name in ("trajectory_L", "trajectory_J", "trajectory_J_best_response", "distance"):
         assert (out / f"{name}.png").stat().st_size > 0
 

@@ -82,10 +82,10 @@ CONVERGED = 1e-2  # distance (w-w*)² + (θ-θ*)² below this, to the end of the
 BEST_RESPONSE = 0.1  # |w - w*(θ)| below this: inside the best-response region
 CYCLE_RATIO = 0.95  # peak distance of the last quarter / third quarter at least this: a cycle
 
-# The paper's stated local rates for toy 1 (Sec. 5 and App. D): O(rate^{T/2}).
+# The paper's stated local rates for toy 1 (Sec. 5 and App. D).
 PAPER_RATES = {
-    "sddpg": "1 (Sec. 5 and App. D)",
-    "fsddpg": "0.75 (Sec. 5), 0.5 (App. D)",
+    "sddpg": "O(1^{T/2}) (Sec. 5 and App. D)",
+    "fsddpg": "O(0.75^{T/2}) (Sec. 5), O(0.5^{T/2}) (App. D)",
     "ddpg": "not stated",
 }
 
@@ -281,7 +281,7 @@ def write_trajectory_csv(path: Path, columns: dict[str, np.ndarray], method: str
 
 def _write_rows(writer, columns: dict[str, np.ndarray], method: str | None) -> None:
     for i in range(len(columns["t"])):
-        row = [int(columns["t"][i])] + [repr(float(columns[c][i])) for c in CSV_COLUMNS[1:]]
+        row = [int(columns["t"][i])] + [f"{float(columns[c][i]):.12g}" for c in CSV_COLUMNS[1:]]
         writer.writerow(([method] if method else []) + row)
 
 
@@ -486,6 +486,72 @@ def _cell(value: Any) -> Any:
     if isinstance(value, float):
         return f"{value:.6g}"
     return value
+
+
+CLAIM_COLUMNS = (("T1", 1), ("T2", 1), ("T3", 2), ("T4", 2), ("T5", 1), ("T5", 2))
+
+
+def summarize_sweep(runs: list[dict[str, Any]], claims: list[dict[str, Any]]) -> str:
+    """Markdown tables of a :func:`sweep`: where each claim holds, and each method's runs."""
+    lams = sorted({r["damping"] for r in claims})
+    lines = [
+        "### Where each claim holds: (A, B) cells out of the grid, per target mode and λ",
+        "",
+        "| claim | mode | " + " | ".join(f"λ = {lam:g}" for lam in lams) + " |",
+        "|---|---|" + "---|" * len(lams),
+    ]
+    present = {r["example"] for r in claims}
+    for key, example in CLAIM_COLUMNS:
+        if example not in present:
+            continue
+        for mode in TARGET_MODES:
+            cells = []
+            for lam in lams:
+                sel = [
+                    r
+                    for r in claims
+                    if r["target"] == mode and r["example"] == example and r["damping"] == lam
+                ]
+                hold = [f"({r['lr']:g}, {r['critic_lr']:g})" for r in sel if r.get(key)]
+                text = f"{len(hold)}/{len(sel)}"
+                if 0 < len(hold) <= 6:
+                    text += ": " + " ".join(hold)
+                cells.append(text)
+            lines.append(f"| {key} (toy {example}) | {mode} | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        "### Each method over the grid: converged runs, median steps to converge, median final "
+        "distance, diverged runs",
+        "",
+        "| toy | target | method | λ | converged | median t | median final distance | diverged |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for example in sorted(present):
+        for target in ("stop-gradient", "through"):
+            for method in METHODS:
+                if method == "ddpg" and target == "through":
+                    continue
+                for lam in lams:
+                    sel = [
+                        r
+                        for r in runs
+                        if r["example"] == example
+                        and r["target"] == target
+                        and r["method"] == method
+                        and r["damping"] == lam
+                    ]
+                    conv = [r["t_converged"] for r in sel if r["t_converged"] is not None]
+                    med_t = f"{float(np.median(conv)):g}" if conv else "–"
+                    med_d = float(np.median([r["final_distance"] for r in sel]))
+                    div = sum(bool(r["diverged"]) for r in sel)
+                    lam_text = "any" if method == "ddpg" else f"{lam:g}"
+                    lines.append(
+                        f"| {example} | {target} | {method} | {lam_text} | {len(conv)}/{len(sel)} "
+                        f"| {med_t} | {med_d:.3g} | {div} |"
+                    )
+                    if method == "ddpg":
+                        break
+    return "\n".join(lines) + "\n"
 
 
 # --------------------------------------------------------------------------- Theorem 1 / App. D
@@ -898,6 +964,7 @@ def cmd_toy(args: list[str]) -> int:
         help="differentiate L through its target -theta^2 (App. D) instead of stop-gradient",
     )
     parser.add_argument("--out", default=None, help="output folder (default runs/toys/toy<N>)")
+    parser.add_argument("--figures", default=None, help="write the PNGs here (default: --out)")
     ns = parser.parse_args(args)
     example = _parse_example(ns.example)
     if ns.method not in (*METHODS, "all"):
@@ -926,7 +993,7 @@ def cmd_toy(args: list[str]) -> int:
                 write_trajectory_csv(out / f"trajectory_{m}.csv", columns)
     target = "through target" if ns.through_target else "stop-gradient target"
     title = f"toy {example}: A={lr:g}, B={critic_lr:g}, λ={damping:g}, {target}"
-    pngs = plot_trajectories(toy, trajs, out, title)
+    pngs = plot_trajectories(toy, trajs, Path(ns.figures) if ns.figures else out, title)
     config = {
         "example": example,
         "methods": methods,
@@ -946,7 +1013,9 @@ def cmd_toy(args: list[str]) -> int:
             f"peak distance={metrics['peak_distance']:.4g} "
             f"converged at t={metrics['t_converged']}"
         )
-    print(f"wrote {out / 'trajectory.csv'} and {', '.join(p.name for p in pngs)} in {out}")
+    print(
+        f"wrote {out / 'trajectory.csv'} and {', '.join(p.name for p in pngs)} in {pngs[0].parent}"
+    )
     return 0
 
 
@@ -1015,13 +1084,9 @@ def cmd_toy_rate(args: list[str]) -> int:
     print("Theorem 1 assumes S positive definite (column S>0).")
     print(format_rate_rows(rows))
     if example == 1:
-        print(
-            "\npaper's stated rates for toy 1: "
-            + "; ".join(
-                f"{k.upper()} O({v}^{{T/2}})" if k != "ddpg" else f"DDPG {v}"
-                for k, v in PAPER_RATES.items()
-            )
-        )
+        print("\npaper's stated local rates for toy 1:")
+        for name, text in PAPER_RATES.items():
+            print(f"  {name}: {text}")
         print("Appendix D's printed matrices, taken as given:")
         for name, r in paper.items():
             print(
@@ -1032,17 +1097,28 @@ def cmd_toy_rate(args: list[str]) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m stackrl.experiments.toys sweep --out results/toys``: the (A, B, λ) grid."""
+    """``python -m stackrl.experiments.toys sweep --out results/toys``: the (A, B, λ) grid of
+    :func:`sweep`, its CSVs and ``sweep_summary.md`` (and the verdict grid with ``--figure``)."""
     parser = argparse.ArgumentParser(prog="python -m stackrl.experiments.toys")
     parser.add_argument("what", choices=["sweep"])
+    parser.add_argument("--quiet", action="store_true", help="do not print the summary tables")
     parser.add_argument("--out", default="results/toys")
     parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--examples", default="1,2", help="comma-separated toy examples")
+    parser.add_argument("--dampings", default=",".join(f"{x:g}" for x in SWEEP_DAMPINGS))
     parser.add_argument("--figure", default=None, help="also draw the verdict grid here (PNG)")
     ns = parser.parse_args(argv)
-    runs, claims = sweep(steps=ns.steps)
+    examples = [_parse_example(x) for x in ns.examples.split(",")]
+    dampings = [_parse_float("--dampings", x, positive=False) for x in ns.dampings.split(",")]
+    steps = _parse_int("--steps", str(ns.steps), 1)
+    runs, claims = sweep(examples=examples, dampings=dampings, steps=steps)
     out = Path(ns.out)
     write_rows_csv(out / "sweep_runs.csv", runs)
     write_rows_csv(out / "sweep_claims.csv", claims)
+    summary = summarize_sweep(runs, claims)
+    (out / "sweep_summary.md").write_text(summary)
+    if not ns.quiet:
+        print(summary)
     if ns.figure:
         plot_sweep(claims, Path(ns.figure))
     for target in TARGET_MODES:
@@ -1054,7 +1130,7 @@ def main(argv: list[str] | None = None) -> int:
                 if vals:
                     summary.append(f"{key}(toy {example}) {sum(vals)}/{len(vals)}")
         print(f"{target}: " + ", ".join(summary))
-    print(f"wrote {out / 'sweep_runs.csv'} and {out / 'sweep_claims.csv'}")
+    print(f"wrote sweep_runs.csv, sweep_claims.csv and sweep_summary.md in {out}")
     return 0
 
 
