@@ -29,8 +29,12 @@ def n_params(tree) -> int:
     return sum(int(np.prod(x.shape)) for x in jax.tree_util.tree_leaves(tree))
 
 
-def time_preset(algo: str, size: str, burst: int, repeats: int, batch_size: int | None):
+def time_preset(
+    algo: str, size: str, burst: int, repeats: int, batch_size: int | None, hidden=None
+):
     overrides = {} if batch_size is None else {"batch_size": batch_size}
+    if hidden is not None:
+        overrides.update(actor_hidden=hidden, critic_hidden=hidden)
     cfg = resolve(algo, size, **overrides)
     learner = Learner(cfg, OBS_DIM, -np.ones(ACT_DIM), np.ones(ACT_DIM))
     state = learner.init(jax.random.PRNGKey(0))
@@ -64,15 +68,15 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=None, help="default: the preset's")
     parser.add_argument("--burst", type=int, default=50)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--hidden", default=None, help="override both networks, e.g. 64x64")
     ns = parser.parse_args()
-    algos = ns.algos.split(",")
-    if "td3" not in algos:
-        algos = ["td3", *algos]
+    algos = ["td3", *[a for a in ns.algos.split(",") if a != "td3"]]  # the baseline first
     print(f"{'size':<9} {'algo':<16} {'|w|':>7} {'us/step':>10} {'/ td3':>8}")
     for size in ns.sizes.split(","):
         base = None
         for algo in algos:
-            us, n_w = time_preset(algo, size, ns.burst, ns.repeats, ns.batch_size)
+            hidden = tuple(int(h) for h in ns.hidden.split("x")) if ns.hidden else None
+            us, n_w = time_preset(algo, size, ns.burst, ns.repeats, ns.batch_size, hidden)
             if algo == "td3":
                 base = us
             if us is None:

@@ -65,3 +65,52 @@ def test_rollbacks_are_bounded(tmp_path):
     with pytest.raises(TrainingDiverged):
         agent.learn(2000)
     assert agent.rollbacks == 2
+
+
+def _train_cmd(out, steps):
+    import sys
+
+    return [
+        sys.executable, "-m", "stackrl.cli", "train", "--algo", "td3", "--preset", "paper",
+        "--steps", str(steps), "--start-steps", "500", "--update-after", "500",
+        "--eval-every", "500", "--eval-episodes", "1", "--no-progress", "--no-tensorboard",
+        "--seed", "5", "--out", str(out),
+    ]  # fmt: skip
+
+
+@pytest.mark.slow
+def test_sigkill_at_random_moments_then_resume_ends_like_an_uninterrupted_run(tmp_path):
+    import random
+    import signal
+    import subprocess
+    import time
+
+    from tests.train.helpers import read_rows
+
+    steps = 5000
+    straight = tmp_path / "straight"
+    subprocess.run(_train_cmd(straight, steps), check=True, capture_output=True, timeout=300)
+
+    out = tmp_path / "killed"
+    rng = random.Random(1234)
+    kills = 0
+    for attempt in range(12):
+        cmd = _train_cmd(out, steps) + (["--resume"] if attempt else [])
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        if kills < 4:
+            time.sleep(rng.uniform(2.0, 7.0))
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGKILL)
+                proc.wait()
+                kills += 1
+                continue
+        _, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err.decode()
+        break
+    assert kills >= 2
+    rows = read_rows(out / "progress.csv")
+    assert [int(r["step"]) for r in rows] == list(range(500, steps + 1, 500))
+    want = read_rows(straight / "progress.csv")
+    for got, ref in zip(rows, want, strict=True):
+        for key in ("eval_return_mean", "critic_loss", "actor_objective"):
+            assert got[key] == ref[key], (got["step"], key)

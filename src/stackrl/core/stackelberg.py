@@ -26,6 +26,9 @@ with ``R < |w|`` through the ``R x R`` system ``(λI + s·GGᵀ)``, by the push-
 of ``block_size`` consecutive entries inside each parameter array, flattened row-major), or
 ``"cg"`` (``cg_iters`` conjugate-gradient steps from zero, matrix-free).
 
+Per-sample quantities assume that ``Q_i`` depends on sample ``i`` only (no batch statistics in
+the critic), which the definitions of ``g_i`` and ``h_i`` need anyway.
+
 No ``|w| x |w|`` matrix is formed except by ``"exact"`` (when ``R >= |w|`` or for the Hessian)
 and by ``"block"`` on the Hessian.
 """
@@ -192,10 +195,11 @@ def actor_direction_and_info(
     def objective_j(th_flat, wf):
         return jnp.mean(q_values(th_flat, wf))
 
-    grad_theta_j, grad_w_j = jax.grad(objective_j, argnums=(0, 1))(theta_flat, w_flat)
     nan = jnp.array(jnp.nan, dtype)
-    if curvature == "none":
+    if curvature == "none":  # DPG: ∇θJ only, no critic-parameter gradient needed
+        grad_theta_j = jax.grad(objective_j)(theta_flat, w_flat)
         return unravel_theta(grad_theta_j), DirectionInfo(unravel_theta(grad_theta_j), nan)
+    grad_theta_j, grad_w_j = jax.grad(objective_j, argnums=(0, 1))(theta_flat, w_flat)
 
     cg_residual = nan
     if curvature == "hessian":
@@ -233,8 +237,15 @@ def actor_direction_and_info(
             def ht_times(r):
                 return ht_times_fn(r)[0]
 
+            def q_single(wf, o):
+                """``Q_w(s, π_θ(s))`` of one sample (a batch of one through the batched fns)."""
+                th = unravel_theta(theta_flat)
+                return q_fn(unravel_w(wf), o[None], pi_fn(th, o[None]))[0]
+
             def g_rows():
-                return jax.jacrev(lambda wf: q_values(theta_flat, wf))(w_flat)
+                # Per-sample gradients g_i, (B, |w|): one vmapped backward pass, O(B) work
+                # (jacrev of the batched Q would take B backward passes over the batch).
+                return jax.vmap(jax.grad(q_single), in_axes=(None, 0))(w_flat, obs)
 
             n_rows = batch
         else:  # batch-mean: the single row ∇wJ / ∇θJ

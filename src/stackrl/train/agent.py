@@ -161,7 +161,14 @@ class Agent:
         """Log and checkpoint into ``out``; with ``resume`` continue from its checkpoint."""
         out = Path(out)
         ckpt = out / "checkpoint" / "state.pkl"
-        if resume:
+        if resume and not ckpt.exists() and (out / "config.json").exists():
+            # Killed before its first checkpoint: nothing was saved, so it starts again.
+            print(f"stackrl: {out} has no checkpoint yet; starting it from step 0", file=sys.stderr)
+            resume = False
+            for name in ("progress.csv", "diagnostics.csv"):
+                if (out / name).exists():
+                    (out / name).unlink()
+        elif resume:
             if not ckpt.exists():
                 raise ConfigError(f"--resume: no checkpoint at {ckpt}")
             self._load_checkpoint(ckpt)
