@@ -39,7 +39,11 @@ def time_preset(
     learner = Learner(cfg, OBS_DIM, -np.ones(ACT_DIM), np.ones(ACT_DIM))
     state = learner.init(jax.random.PRNGKey(0))
     n_w = n_params(state.critic) // learner.n_critics
-    if cfg.curvature == "hessian" and cfg.solver in ("exact", "block") and n_w > DENSE_HESSIAN_LIMIT:
+    if (
+        cfg.curvature == "hessian"
+        and cfg.solver in ("exact", "block")
+        and n_w > DENSE_HESSIAN_LIMIT
+    ):
         return None, n_w
     rng = np.random.default_rng(0)
     shape = (burst, cfg.critic_updates, cfg.batch_size)

@@ -32,3 +32,33 @@ def _quiet():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
         yield
+
+
+class DictObsEnv(gym.Env):
+    """Dict observations (flattened by stackrl) and a bounded action; ends after 20 steps."""
+
+    observation_space = gym.spaces.Dict(
+        {"pos": gym.spaces.Box(-1.0, 1.0, (2,), np.float32), "vel": gym.spaces.Box(-1, 1, (1,))}
+    )
+    action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        return self.observation_space.sample(), {}
+
+    def step(self, action):
+        self.t += 1
+        obs = self.observation_space.sample()
+        return obs, -float(np.square(action).sum()), False, self.t >= 20, {}
+
+
+class SequenceObsEnv(DictObsEnv):
+    """An observation space that has no fixed-size flat form (must be refused)."""
+
+    observation_space = gym.spaces.Sequence(gym.spaces.Discrete(3))
+
+
+for _name, _cls in [("StackrlDictObs-v0", DictObsEnv), ("StackrlSequenceObs-v0", SequenceObsEnv)]:
+    if _name not in gym.registry:
+        gym.register(_name, entry_point=_cls)

@@ -114,3 +114,32 @@ def test_sigkill_at_random_moments_then_resume_ends_like_an_uninterrupted_run(tm
     for got, ref in zip(rows, want, strict=True):
         for key in ("eval_return_mean", "critic_loss", "actor_objective"):
             assert got[key] == ref[key], (got["step"], key)
+
+
+def test_dict_observations_are_flattened_and_train(tmp_path):
+    agent = stackrl.make(
+        "td3", env="StackrlDictObs-v0", preset="paper", start_steps=50, update_after=50,
+        update_every=10, eval_every=100, eval_episodes=1, progress=False, tensorboard=False,
+        batch_size=16,
+    )  # fmt: skip
+    assert agent.obs_dim == 3
+    agent.learn(200)
+    assert agent.step == 200
+
+
+def test_observation_space_without_flat_form_is_refused(capsys):
+    from stackrl.cli import main
+
+    assert main(["train", "--env", "StackrlSequenceObs-v0", "--no-progress"]) == 2
+    assert "cannot be flattened" in capsys.readouterr().err
+
+
+def test_validation_table_in_docs_covers_every_config_field():
+    import dataclasses
+    from pathlib import Path
+
+    from stackrl.algos.config import Config
+
+    text = (Path(__file__).parents[2] / "docs" / "robustness.md").read_text()
+    for field in dataclasses.fields(Config):
+        assert f"`--{field.name.replace('_', '-')}`" in text, field.name

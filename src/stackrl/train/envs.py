@@ -51,12 +51,18 @@ def check_spaces(env: gym.Env, name: str) -> gym.Env:
     if isinstance(obs_space, gym.spaces.Box) and len(obs_space.shape) == 1:
         return env
     try:
-        return gym.wrappers.FlattenObservation(env)
+        flat = gym.wrappers.FlattenObservation(env)
+        ok = isinstance(flat.observation_space, gym.spaces.Box)
+        ok = ok and len(flat.observation_space.shape) == 1
     except Exception:
+        ok = False
+    if not ok:
         env.close()
         raise ConfigError(
-            f"--env={name!r}: observation space {obs_space} cannot be flattened to a vector"
-        ) from None
+            f"--env={name!r}: observation space {obs_space} cannot be flattened to a vector "
+            "(Box, Dict/Tuple of Boxes and Discrete spaces can)"
+        )
+    return flat
 
 
 def _wrapper_chain(env: gym.Env):
