@@ -53,7 +53,8 @@ def main() -> int:
     rng = random.Random(ns.rng)
     kills, starts, t0 = 0, 0, time.perf_counter()
     while True:
-        cmd = command(root / "killed", ns) + (["--resume"] if starts else [])
+        # --resume once the run directory exists (a kill may come before it is created).
+        cmd = command(root / "killed", ns) + (["--resume"] if (root / "killed").exists() else [])
         starts += 1
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         if kills < ns.kills:

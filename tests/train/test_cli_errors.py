@@ -74,3 +74,21 @@ def test_console_script_exit_status_and_no_traceback(tmp_path):
     )
     assert proc.returncode == 2
     assert "Traceback" not in proc.stderr and "valid algorithms" in proc.stderr
+
+
+def test_resume_of_a_foreign_directory_is_refused_and_of_an_early_killed_run_starts(
+    tmp_path, capsys
+):
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    assert main(["train", *FAST, "--out", str(foreign), "--resume"]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+    assert sorted(p.name for p in foreign.iterdir()) == ["notes.txt"]
+    early = tmp_path / "early"  # killed after creating its directory, before any checkpoint
+    early.mkdir()
+    (early / "config.json").write_text("{}")
+    args = ["--steps", "600", "--start-steps", "100", "--update-after", "500"]
+    args += ["--eval-every", "300", "--eval-episodes", "1"]
+    assert main(["train", *FAST, *args, "--out", str(early), "--resume"]) == 0
+    assert (early / "checkpoint" / "state.pkl").exists()

@@ -94,8 +94,8 @@ def test_sigkill_at_random_moments_then_resume_ends_like_an_uninterrupted_run(tm
     out = tmp_path / "killed"
     rng = random.Random(1234)
     kills = 0
-    for attempt in range(12):
-        cmd = _train_cmd(out, steps) + (["--resume"] if attempt else [])
+    for _ in range(12):
+        cmd = _train_cmd(out, steps) + (["--resume"] if out.exists() else [])
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         if kills < 4:
             time.sleep(rng.uniform(2.0, 7.0))

@@ -161,7 +161,9 @@ class Agent:
         """Log and checkpoint into ``out``; with ``resume`` continue from its checkpoint."""
         out = Path(out)
         ckpt = out / "checkpoint" / "state.pkl"
-        if resume and not ckpt.exists() and (out / "config.json").exists():
+        ours = {"config.json", "progress.csv", "diagnostics.csv", "tb", "checkpoint"}
+        killed_early = out.is_dir() and {p.name for p in out.iterdir()} <= ours
+        if resume and not ckpt.exists() and killed_early:
             # Killed before its first checkpoint: nothing was saved, so it starts again.
             print(f"stackrl: {out} has no checkpoint yet; starting it from step 0", file=sys.stderr)
             resume = False
