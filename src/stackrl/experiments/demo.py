@@ -10,6 +10,7 @@ from pathlib import Path
 
 import stackrl
 from stackrl.experiments.plots import plot_learning_curves
+from stackrl.train.files import read_csv
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -41,13 +42,21 @@ def main(argv: list[str] | None = None) -> int:
         agent.learn()
         agent.close()
         mean, std = agent.evaluate(10, seed=ns.seed + 20_000)
+        cos = [r["cos_d_dpg"] for r in read_csv(run / "diagnostics.csv")]
+        cos = [c for c in cos if c == c]
+        median = sorted(cos)[len(cos) // 2] if cos else float("nan")
         print(f"   {algo}: final evaluation return {mean:.1f} +- {std:.1f} (10 episodes)")
+        print(f"   {algo}: median cos(actor direction, DPG gradient) = {median:+.3f}")
         runs[algo] = run
     png = plot_learning_curves(
-        runs, out / "learning_curves.png", title=f"{ns.env}, seed {ns.seed}, {ns.preset} preset"
+        runs,
+        out / "learning_curves.png",
+        title=f"{ns.env}, seed {ns.seed}, {ns.preset} preset",
+        with_direction=True,
     )
     print(f"learning curves: {png}")
     print("per-update diagnostics (|D|, |dJ/dtheta|, cos, critic residual): */diagnostics.csv")
+    print("why fstd3 (Eq. 7 with the diagonal) points against the DPG gradient: docs/method.md")
     return 0
 
 
