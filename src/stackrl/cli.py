@@ -30,7 +30,7 @@ class UsageError(Exception):
 
 def _split_preselectors(args: list[str]) -> tuple[str, str, list[str]]:
     """Take ``--algo`` and ``--preset`` out first: they choose the defaults of the rest."""
-    pre = argparse.ArgumentParser(add_help=False)
+    pre = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
     pre.add_argument("--algo", default="td3")
     pre.add_argument("--preset", default="standard")
     known, rest = pre.parse_known_args(args)

@@ -29,6 +29,9 @@ FAST = ["--preset", "paper", "--no-progress", "--no-tensorboard"]
         (["--cg-iters", "0"], "--cg-iters"),
         (["--preset", "huge"], "valid presets"),
         (["--curvature", "hessian", "--estimator", "batch-mean"], "batch-mean"),
+        (["--seed", str(2**64)], "--seed"),
+        (["--algo", "fstd3", "--damping", "0"], "must be > 0 with --solver=block"),
+        (["--algo", "sddpg", "--preset", "standard"], "dense Hessian"),
     ],
 )
 def test_bad_train_input(tmp_path, capsys, args, needle):
@@ -39,6 +42,14 @@ def test_bad_train_input(tmp_path, capsys, args, needle):
     assert needle in err
     assert len(err.splitlines()) == 1 and "Traceback" not in err
     assert not out.exists()
+
+
+def test_out_that_is_a_file_is_refused(tmp_path, capsys):
+    path = tmp_path / "file.txt"
+    path.write_text("keep")
+    assert main(["train", *FAST, "--out", str(path)]) == 2
+    assert "is a file" in capsys.readouterr().err
+    assert path.read_text() == "keep"
 
 
 def test_resume_without_checkpoint(tmp_path, capsys):

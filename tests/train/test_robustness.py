@@ -7,7 +7,7 @@ import pytest
 
 import stackrl
 from stackrl.train.agent import TrainingDiverged
-from tests.train.helpers import fast_agent
+from tests.train.helpers import fast_agent, read_rows
 
 
 def poison_next_bursts(agent, count):
@@ -47,6 +47,9 @@ def test_rollback_restores_checkpoint_lowers_step_size_and_goes_on(tmp_path):
     agent.learn()
     assert agent.step == 3000 and agent.rollbacks == 1
     assert agent.cfg.actor_lr == lr / 2 and agent.cfg.damping == damping * 10
+    for name in ("progress.csv", "diagnostics.csv"):  # replayed rows are not duplicated
+        steps = [int(r["step"]) for r in read_rows(tmp_path / "run" / name)]
+        assert steps == sorted(set(steps)), (name, steps)
     log = (tmp_path / "run" / "divergence.log").read_text()
     assert "rolled back to step 2000" in log and "actor_lr" in log
     # The rolled-back values stay in force when the run is resumed later.

@@ -9,6 +9,7 @@ import pytest
 
 import stackrl
 from stackrl.algos.config import ALGOS
+from tests.train.helpers import FAST as FAST_KW
 from tests.train.helpers import fast_agent, leaves, read_rows
 
 NONDETERMINISTIC = {"wall_time", "sps", "update_ms"}
@@ -67,6 +68,33 @@ def test_resume_gives_the_same_run_as_straight(tmp_path, algo):
         for k in ra:
             if k not in NONDETERMINISTIC:
                 assert ra[k] == rb[k], k
+
+
+def test_resume_at_an_episode_boundary_is_exact(tmp_path):
+    # HalfCheetah's episodes are 1000 steps, so the checkpoint at 1000 falls between episodes.
+    kw = dict(env="HalfCheetah-v5", steps=2000, eval_every=1000, eval_episodes=1)
+    kw.update(start_steps=1500, update_after=1000)
+    straight = stackrl.make("td3", seed=0, **{**FAST_KW, **kw})
+    straight.learn()
+    first = stackrl.make("td3", seed=0, **{**FAST_KW, **kw})
+    first.attach(tmp_path / "run")
+    first.learn(1000)
+    second = stackrl.make("td3", seed=0, **{**FAST_KW, **kw})
+    second.attach(tmp_path / "run", resume=True)
+    second.learn()
+    np.testing.assert_array_equal(straight.buffer.obs, second.buffer.obs)
+    for a, b in zip(leaves(straight.state), leaves(second.state), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_checkpoint_every_is_independent_of_eval_every(tmp_path):
+    agent = fast_agent(seed=0, checkpoint_every=300, eval_every=1000)
+    agent.attach(tmp_path / "run")
+    saved = []
+    real = agent.save_checkpoint
+    agent.save_checkpoint = lambda: (saved.append(agent.step), real())[1]
+    agent.learn(700)
+    assert saved == [300, 600, 700]
 
 
 def test_truncation_bootstraps_termination_does_not():

@@ -282,6 +282,8 @@ def validate(cfg: Config) -> None:
     if not isinstance(cfg.env, str) or not cfg.env:
         raise ConfigError("--env: must be a non-empty environment id")
     _int(cfg, "seed", 0)
+    if cfg.seed >= 2**32:
+        raise ConfigError(f"--seed={cfg.seed}: must be an integer in [0, 2**32)")
     for name in ("steps", "batch_size", "buffer_size", "update_every", "critic_updates"):
         _int(cfg, name, 1)
     _int(cfg, "policy_delay", 1)
@@ -322,6 +324,11 @@ def validate(cfg: Config) -> None:
     if cfg.on_divergence not in ("stop", "rollback"):
         raise ConfigError(f"--on-divergence={cfg.on_divergence!r}: choose one of stop, rollback")
     _int(cfg, "max_rollbacks", 0)
+    if cfg.curvature != "none" and cfg.solver in ("exact", "block") and cfg.damping <= 0:
+        raise ConfigError(
+            f"--damping={cfg.damping!r}: must be > 0 with --solver={cfg.solver} (a critic "
+            "parameter with zero gradient makes the undamped system singular)"
+        )
     _int(cfg, "block_size", 1)
     _int(cfg, "cg_iters", 1)
     if cfg.batch_size > cfg.buffer_size:

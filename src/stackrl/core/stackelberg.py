@@ -319,7 +319,8 @@ def actor_direction(
         solver: ``"exact" | "block" | "cg"``.
         block_size: block diagonal size ``o`` (``1`` is the diagonal).
         cg_iters: conjugate-gradient iterations.
-        damping: ``λ >= 0`` added to ``K2``.
+        damping: ``λ >= 0`` added to ``K2``. With ``λ = 0`` the ``exact``/``block`` solves are
+            singular (NaN) wherever a critic parameter has zero gradient.
         estimator: ``"per-sample"`` (Prop. 1) or ``"batch-mean"`` (App. I listing;
             Gauss-Newton only).
         sign: ``-1`` as Eq. 7 writes it, ``+1`` as the listing computes it.

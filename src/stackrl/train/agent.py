@@ -23,13 +23,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from stackrl.algos.config import Config, ConfigError, resolve, validate
-from stackrl.algos.learner import Learner, summarize
+from stackrl.algos.learner import METRICS, Learner, summarize
 from stackrl.core.networks import numpy_actor
 from stackrl.train import envs
 from stackrl.train.buffer import ReplayBuffer
 from stackrl.train.files import CsvLog, atomic_pickle, atomic_write_bytes
 
 CHECKPOINT_FORMAT = 1
+# Means of the learner's per-update metrics (METRICS less the actor_updated flag).
+_MEANED = [m for m in METRICS if m != "actor_updated"]
 PROGRESS_COLUMNS = [
     "step",
     "wall_time",
@@ -37,27 +39,9 @@ PROGRESS_COLUMNS = [
     "eval_return_mean",
     "eval_return_std",
     "train_episode_return",
-    "critic_loss",
-    "actor_objective",
-    "d_norm",
-    "dpg_norm",
-    "cos_d_dpg",
-    "critic_residual",
-    "cg_residual",
+    *_MEANED,
 ]
-DIAGNOSTIC_COLUMNS = [
-    "step",
-    "actor_updates",
-    "critic_loss",
-    "actor_objective",
-    "d_norm",
-    "dpg_norm",
-    "cos_d_dpg",
-    "critic_residual",
-    "cg_residual",
-    "update_ms",
-]
-_MEANED = DIAGNOSTIC_COLUMNS[2:-1]
+DIAGNOSTIC_COLUMNS = ["step", "actor_updates", *_MEANED, "update_ms"]
 
 
 class TrainingDiverged(RuntimeError):
@@ -104,6 +88,14 @@ class Agent:
         self.obs_dim = int(np.prod(obs_space.shape))
         self.learner = Learner(cfg, self.obs_dim, act_space.low, act_space.high)
         self.state = self.learner.init(jax.random.PRNGKey(cfg.seed))
+        n_w = sum(int(x.size) for x in jax.tree_util.tree_leaves(self.state.critic))
+        n_w //= self.learner.n_critics
+        if cfg.curvature == "hessian" and cfg.solver in ("exact", "block") and n_w > 20_000:
+            raise ConfigError(
+                f"--curvature=hessian --solver={cfg.solver} forms the dense Hessian of the "
+                f"critic's {n_w} parameters ({4 * n_w**2 / 1e9:.1f} GB); allowed up to 20000 "
+                "parameters: use --solver=cg or smaller --critic-hidden"
+            )
         self.buffer = ReplayBuffer(self.obs_dim, self.learner.act_dim, cfg.buffer_size)
         self.rng = np.random.default_rng(cfg.seed)
         self.step = 0
@@ -141,11 +133,17 @@ class Agent:
     def evaluate(self, episodes: int | None = None, seed: int | None = None) -> tuple[float, float]:
         """Mean and std of the deterministic return over ``episodes`` episodes."""
         env = self.eval_env if self.eval_env is not None else self.env
-        episodes = episodes or self.cfg.eval_episodes
-        base = self.cfg.seed + 10_000 + self.eval_index * episodes if seed is None else seed
+        episodes = self.cfg.eval_episodes if episodes is None else episodes
+        if episodes < 1:
+            raise ConfigError(f"episodes={episodes}: must be an integer >= 1")
+        if seed is None:  # distinct for every (run seed, evaluation): no overlap across seeds
+            seeds = np.random.SeedSequence([self.cfg.seed, 10_000, self.eval_index])
+            seeds = [int(x) for x in seeds.generate_state(episodes)]
+        else:
+            seeds = [seed + ep for ep in range(episodes)]
         returns = []
         for ep in range(episodes):
-            obs, _ = env.reset(seed=base + ep)
+            obs, _ = env.reset(seed=seeds[ep])
             total, done = 0.0, False
             while not done:
                 obs, r, term, trunc, _ = env.step(self.act(obs))
@@ -160,6 +158,8 @@ class Agent:
     def attach(self, out: str | Path, resume: bool = False) -> None:
         """Log and checkpoint into ``out``; with ``resume`` continue from its checkpoint."""
         out = Path(out)
+        if out.exists() and not out.is_dir():
+            raise ConfigError(f"--out={str(out)!r} is a file; a run directory is required")
         ckpt = out / "checkpoint" / "state.pkl"
         ours = {"config.json", "progress.csv", "diagnostics.csv", "tb", "checkpoint"}
         killed_early = out.is_dir() and {p.name for p in out.iterdir()} <= ours
@@ -179,7 +179,13 @@ class Agent:
                 f"--out={str(out)!r} already exists and is not empty; pass --resume to continue "
                 "it or choose another directory (nothing was overwritten)"
             )
-        out.mkdir(parents=True, exist_ok=True)
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            probe = out / ".stackrl-write-test"
+            probe.write_bytes(b"")
+            probe.unlink()
+        except OSError as exc:
+            raise ConfigError(f"--out={str(out)!r} cannot be written: {exc.strerror}") from None
         self.out = out
         self._write_config()
         self._progress = CsvLog(out / "progress.csv", PROGRESS_COLUMNS)
@@ -250,7 +256,8 @@ class Agent:
                     self.obs = next_obs
 
                 if self.step >= cfg.update_after and self.step % cfg.update_every == 0:
-                    self._update(grad_shape)
+                    if self._update(grad_shape):  # rolled back to the last checkpoint
+                        continue
                 if self.step % cfg.log_every == 0:
                     self._log_diagnostics()
                 if bar is not None and self.step % 100 == 0:
@@ -262,9 +269,10 @@ class Agent:
                     self._evaluate_and_log(sps)
                     if bar is not None:
                         bar.set_postfix(sps=f"{sps:.0f}", eval=f"{self.last_eval[0]:.1f}")
-                    every = cfg.checkpoint_every or cfg.eval_every
-                    if self.out is not None and (self.step % every == 0 or self.step == target):
-                        self.save_checkpoint()
+                every = cfg.checkpoint_every or cfg.eval_every
+                if self.out is not None and (self.step % every == 0 or self.step == target):
+                    self.wall_time = wall_offset + time.perf_counter() - start_wall
+                    self.save_checkpoint()
         finally:
             if bar is not None:
                 bar.update(self.step - bar.n)
@@ -272,7 +280,8 @@ class Agent:
             self.wall_time = wall_offset + time.perf_counter() - start_wall
         return self
 
-    def _update(self, grad_shape: tuple[int, int, int]) -> None:
+    def _update(self, grad_shape: tuple[int, int, int]) -> bool:
+        """One update burst; True if it diverged and the run was rolled back."""
         batches = self.buffer.sample(self.rng, grad_shape)
         t0 = time.perf_counter()
         self.state, metrics = self.learner.burst(self.state, batches)
@@ -282,7 +291,7 @@ class Agent:
         problem = _divergence(summary, bool(metrics["params_finite"]))
         if problem is not None:
             self._diverged(problem)
-            return
+            return True
         n = summary.pop("actor_updates")
         critic_only = {"critic_loss": summary.pop("critic_loss")}
         for acc in (self._acc_log, self._acc_eval):
@@ -290,6 +299,7 @@ class Agent:
             acc.add(summary, weight=n)
         self._update_ms.add({"update_ms": elapsed_ms / grad_shape[0]}, weight=grad_shape[0])
         self._refresh_policy()
+        return False
 
     def _diverged(self, problem: str) -> None:
         """Stop, or roll back to the last checkpoint with a smaller step / more damping."""
@@ -309,6 +319,9 @@ class Agent:
             self.cfg, self.obs_dim, self.env.action_space.low, self.env.action_space.high
         )
         self._load_checkpoint(ckpt, check_config=False)
+        for log in (self._progress, self._diagnostics):
+            if log is not None:  # rows written after the checkpoint are replayed
+                log.repair(self.step)
         self.rollbacks += 1
         said = ", ".join(f"{k} {getattr(old, k):g} -> {v:g}" for k, v in changes.items())
         message = f"stackrl: {where}; rolled back to step {self.step} with {said}"
@@ -345,7 +358,7 @@ class Agent:
             "eval_return_mean": mean,
             "eval_return_std": std,
             "train_episode_return": float(np.mean(returns)) if returns else float("nan"),
-            **{k: self._acc_eval.mean(k) for k in PROGRESS_COLUMNS[6:]},
+            **{k: self._acc_eval.mean(k) for k in _MEANED},
         }
         if self._progress is not None:
             self._progress.append(row)
@@ -366,6 +379,8 @@ class Agent:
                 buffer=self.buffer.state_dict(),
                 rng=self.rng.bit_generator.state,
                 env=envs.snapshot(self.env) if self.obs is not None else None,
+                env_rng=envs.rng_state(self.env),
+                last_eval=self.last_eval,
                 obs=self.obs,
                 loop=dict(
                     step=self.step,
@@ -395,8 +410,15 @@ class Agent:
         template = self.learner.init(jax.random.PRNGKey(0))
         leaves = jax.tree_util.tree_leaves(snap["state"])
         treedef = jax.tree_util.tree_structure(template)
-        if treedef.num_leaves != len(leaves):
-            raise ConfigError("checkpoint does not match this configuration's networks")
+        want = jax.tree_util.tree_leaves(template)
+        if treedef.num_leaves != len(leaves) or any(
+            np.shape(a) != np.shape(b) or np.asarray(a).dtype != np.asarray(b).dtype
+            for a, b in zip(leaves, want, strict=True)
+        ):
+            raise ConfigError(
+                "the checkpoint's networks do not match this configuration and environment "
+                "(different observation/action sizes or layer sizes)"
+            )
         self.state = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(x) for x in leaves])
         self._refresh_policy()
 
@@ -434,7 +456,12 @@ class Agent:
         self.rollbacks = max(self.rollbacks, loop.get("rollbacks", 0))
         self._acc_log, self._acc_eval, self._update_ms = loop["acc"]
         self.obs = None
-        if snap["obs"] is not None and snap["env"] is not None:
+        self.last_eval = snap.get("last_eval")
+        if snap["obs"] is None:
+            # Between episodes: the next reset draws from the env's RNG, saved as it was.
+            self.env.reset(seed=self.cfg.seed)
+            envs.set_rng_state(self.env, snap.get("env_rng"))
+        elif snap["env"] is not None:
             self.env.reset(seed=self.cfg.seed)
             envs.restore(self.env, snap["env"])
             self.obs = snap["obs"]
@@ -508,6 +535,6 @@ def load(path: str | Path, env: Any = None) -> Agent:
         path = path / "checkpoint" / "state.pkl"
     snap = _read_snapshot(path)
     cfg = Config.from_dict(snap["config"])
-    agent = Agent(cfg, env=env)
+    agent = Agent(cfg, env=None if env is None else envs.check_spaces(env, cfg.env))
     agent._restore_state(snap)
     return agent

@@ -92,6 +92,17 @@ def snapshot(env: gym.Env) -> dict[str, Any] | None:
     }
 
 
+def rng_state(env: gym.Env) -> dict | None:
+    """The state of the env's own RNG (``np_random``), for any Gymnasium env that has one."""
+    rng = getattr(env.unwrapped, "_np_random", None)
+    return None if rng is None else rng.bit_generator.state
+
+
+def set_rng_state(env: gym.Env, state: dict | None) -> None:
+    if state is not None:
+        env.unwrapped.np_random.bit_generator.state = state
+
+
 def restore(env: gym.Env, snap: dict[str, Any]) -> None:
     """Put a snapshot from :func:`snapshot` back into a freshly reset env of the same id."""
     import mujoco
