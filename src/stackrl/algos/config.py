@@ -9,6 +9,7 @@ one trainer; none has code of its own.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -29,7 +30,9 @@ class Config:
     preset: str = "standard"
     """Hyper-parameter preset: `paper` (16x16, Tables 4-5) or `standard` (256x256)."""
     env: str = "InvertedPendulum-v5"
-    """Gymnasium environment id with a bounded continuous (Box) action space."""
+    """Gymnasium environment id, or `module:ClassOrFactory`, with a bounded Box action space."""
+    env_kwargs: str = "{}"
+    """Keyword arguments of the environment, a JSON object (e.g. '{"ctrl_cost_weight": 0.05}')."""
     seed: int = 0
     """Seed for parameters, exploration, replay sampling and environments."""
     steps: int = 100_000
@@ -281,6 +284,14 @@ def validate(cfg: Config) -> None:
         )
     if not isinstance(cfg.env, str) or not cfg.env:
         raise ConfigError("--env: must be a non-empty environment id")
+    try:
+        kwargs = json.loads(cfg.env_kwargs)
+    except (TypeError, json.JSONDecodeError):
+        kwargs = None
+    if not isinstance(kwargs, dict):
+        raise ConfigError(
+            f"--env-kwargs={cfg.env_kwargs!r}: must be a JSON object like '{{\"key\": 1}}'"
+        )
     _int(cfg, "seed", 0)
     if cfg.seed >= 2**32:
         raise ConfigError(f"--seed={cfg.seed}: must be an integer in [0, 2**32)")

@@ -18,6 +18,7 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -79,11 +80,13 @@ class _Mean:
 class Agent:
     """A deterministic actor-critic agent of any preset, with its environments and buffer."""
 
-    def __init__(self, cfg: Config, env=None):
+    def __init__(self, cfg: Config, env=None, eval_env=None):
         validate(cfg)
         self.cfg = cfg
-        self.env = env if env is not None else envs.make_env(cfg.env)
-        self.eval_env = envs.make_env(cfg.env) if env is None else None
+        self.env = env if env is not None else envs.make_env(cfg.env, cfg.env_kwargs)
+        if eval_env is None and env is None:
+            eval_env = envs.make_env(cfg.env, cfg.env_kwargs)
+        self.eval_env = eval_env  # None: evaluate on the training env (an Env instance given)
         obs_space, act_space = self.env.observation_space, self.env.action_space
         self.obs_dim = int(np.prod(obs_space.shape))
         self.learner = Learner(cfg, self.obs_dim, act_space.low, act_space.high)
@@ -512,12 +515,19 @@ def _read_snapshot(path: Path) -> dict[str, Any]:
 def make(algo: str, env: Any = "InvertedPendulum-v5", seed: int = 0, **overrides: Any) -> Agent:
     """Build an agent: ``make("fstd3", env="HalfCheetah-v5", seed=0, preset="paper")``.
 
-    ``env`` is a registered id; ``overrides`` are any :class:`Config` fields.
+    ``env`` is a registered id or ``module:ClassOrFactory`` string, a ``gymnasium.Env``
+    instance (also used for evaluation), or a factory called once for training and once for
+    evaluation; ``overrides`` are any :class:`Config` fields.
     """
     preset = overrides.pop("preset", "standard")
     if isinstance(env, str):
         cfg = resolve(algo, preset, env=env, seed=seed, **overrides)
         return Agent(cfg)
+    if callable(env) and not isinstance(env, gym.Env):  # a factory: one env each
+        train_env, eval_env = env(), env()
+        name = getattr(getattr(train_env, "spec", None), "id", None) or "custom"
+        cfg = resolve(algo, preset, env=name, seed=seed, **overrides)
+        return Agent(cfg, env=envs.prepare(train_env, name), eval_env=envs.prepare(eval_env, name))
     cfg = resolve(
         algo,
         preset,
@@ -525,7 +535,7 @@ def make(algo: str, env: Any = "InvertedPendulum-v5", seed: int = 0, **overrides
         seed=seed,
         **overrides,
     )
-    return Agent(cfg, env=envs.check_spaces(env, cfg.env))
+    return Agent(cfg, env=envs.prepare(env, cfg.env))
 
 
 def load(path: str | Path, env: Any = None) -> Agent:
@@ -535,6 +545,6 @@ def load(path: str | Path, env: Any = None) -> Agent:
         path = path / "checkpoint" / "state.pkl"
     snap = _read_snapshot(path)
     cfg = Config.from_dict(snap["config"])
-    agent = Agent(cfg, env=None if env is None else envs.check_spaces(env, cfg.env))
+    agent = Agent(cfg, env=None if env is None else envs.prepare(env, cfg.env))
     agent._restore_state(snap)
     return agent

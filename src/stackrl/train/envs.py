@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import importlib
+import json
 import pickle
 import warnings
 from typing import Any
@@ -11,21 +13,84 @@ import numpy as np
 
 from stackrl.algos.config import ConfigError
 
+DEFAULT_TIME_LIMIT = 1000
 
-def make_env(env_id: str) -> gym.Env:
-    """``gym.make(env_id)`` with a bounded continuous action space checked, and observations
-    flattened where they are a Dict/Tuple of Boxes. Raises ConfigError with a clear message."""
+
+def parse_env_kwargs(text: str) -> dict[str, Any]:
+    """``--env-kwargs`` is a JSON object, e.g. ``'{"ctrl_cost_weight": 0.05}'``."""
     try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            env = gym.make(env_id)
-    except gym.error.Error as exc:
-        raise ConfigError(f"--env={env_id!r}: unknown or unavailable environment ({exc})") from None
-    except Exception as exc:  # a registered env that fails to build (missing dependency, ...)
+        value = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"--env-kwargs={text!r}: not valid JSON ({exc.msg})") from None
+    if not isinstance(value, dict):
+        raise ConfigError(f"--env-kwargs={text!r}: must be a JSON object like '{{\"key\": 1}}'")
+    return value
+
+
+def _from_module(spec: str, kwargs: dict[str, Any]) -> gym.Env:
+    """``module.path:ClassOrFactory`` called with ``kwargs``."""
+    module_name, _, attr = spec.partition(":")
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as exc:
         raise ConfigError(
-            f"--env={env_id!r}: could not be created: {type(exc).__name__}: {exc}"
+            f"--env={spec!r}: cannot import module {module_name!r} ({type(exc).__name__}: {exc})"
         ) from None
-    return check_spaces(env, env_id)
+    factory = getattr(module, attr, None)
+    if factory is None or not callable(factory):
+        raise ConfigError(f"--env={spec!r}: {module_name} has no class or function {attr!r}")
+    try:
+        env = factory(**kwargs)
+    except Exception as exc:
+        raise ConfigError(
+            f"--env={spec!r}: {attr}(**{kwargs}) failed: {type(exc).__name__}: {exc}"
+        ) from None
+    if not isinstance(env, gym.Env):
+        raise ConfigError(
+            f"--env={spec!r}: {attr}(...) returned {type(env).__name__}, not a gymnasium.Env"
+        )
+    return env
+
+
+def has_time_limit(env: gym.Env) -> bool:
+    return any(isinstance(w, gym.wrappers.TimeLimit) for w in _wrapper_chain(env))
+
+
+def make_env(env_id: str, env_kwargs: str | dict[str, Any] = "{}") -> gym.Env:
+    """A checked environment from a registered id or ``module:ClassOrFactory``.
+
+    ``env_kwargs`` (a dict or a JSON object) go to ``gym.make`` or to the factory. An env
+    without a time limit gets ``TimeLimit(1000)`` so that evaluation episodes end. The action
+    space must be a bounded continuous Box; Dict/Tuple observations are flattened. Raises
+    ConfigError with a clear message.
+    """
+    kwargs = parse_env_kwargs(env_kwargs) if isinstance(env_kwargs, str) else dict(env_kwargs)
+    if ":" in env_id:
+        env = _from_module(env_id, kwargs)
+    else:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                env = gym.make(env_id, **kwargs)
+        except gym.error.Error as exc:
+            raise ConfigError(
+                f"--env={env_id!r}: unknown or unavailable environment ({exc})"
+            ) from None
+        except Exception as exc:  # a registered env that fails to build (missing dependency, ...)
+            raise ConfigError(
+                f"--env={env_id!r}: could not be created: {type(exc).__name__}: {exc}"
+            ) from None
+    return prepare(env, env_id)
+
+
+def prepare(env: gym.Env, name: str) -> gym.Env:
+    """Give an env without a time limit ``TimeLimit(1000)`` (evaluation episodes must end),
+    then check its spaces (:func:`check_spaces`)."""
+    if not isinstance(env, gym.Env):
+        raise ConfigError(f"env {name!r}: {type(env).__name__} is not a gymnasium.Env")
+    if not has_time_limit(env):
+        env = gym.wrappers.TimeLimit(env, max_episode_steps=DEFAULT_TIME_LIMIT)
+    return check_spaces(env, name)
 
 
 def check_spaces(env: gym.Env, name: str) -> gym.Env:
