@@ -19,6 +19,7 @@ commands:
   train      train an agent (stackrl train --help lists every config field)
   evaluate   evaluate a trained run: stackrl evaluate DIR [--episodes N] [--json]
   list       list algorithms and hyper-parameter presets
+  plot       plot one run: stackrl plot RUN_DIR [--out DIR]
   toy        toy examples of Sec. 6.1: stackrl toy --example {1,2} --method {ddpg,sddpg,fsddpg,all}
   toy-rate   Theorem 1 constants at a toy's optimum: stackrl toy-rate --example {1,2}
 """
@@ -112,6 +113,24 @@ def cmd_list(args: list[str]) -> int:
     return 0
 
 
+def cmd_plot(args: list[str]) -> int:
+    parser = argparse.ArgumentParser(
+        prog="stackrl plot", description="PNGs of one run: returns, losses, diagnostics."
+    )
+    parser.add_argument("run", help="a run directory (holding progress.csv)")
+    parser.add_argument("--out", default=None, help="output folder (default: RUN/plots)")
+    ns = parser.parse_args(args)
+    from pathlib import Path
+
+    from stackrl.experiments.plots import plot_run
+
+    if not (Path(ns.run) / "progress.csv").exists():
+        raise UsageError(f"{ns.run}: no progress.csv there; give a run directory")
+    for path in plot_run(Path(ns.run), None if ns.out is None else Path(ns.out)):
+        print(path)
+    return 0
+
+
 def cmd_toy(args: list[str]) -> int:
     from stackrl.experiments import toys
 
@@ -128,6 +147,7 @@ COMMANDS: dict[str, Callable[[list[str]], int]] = {
     "train": cmd_train,
     "evaluate": cmd_evaluate,
     "list": cmd_list,
+    "plot": cmd_plot,
     "toy": cmd_toy,
     "toy-rate": cmd_toy_rate,
 }

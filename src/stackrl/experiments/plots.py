@@ -56,3 +56,62 @@ def plot_learning_curves(
     fig.savefig(out)
     plt.close(fig)
     return out
+
+
+def plot_run(run: Path, out: Path | None = None) -> list[Path]:
+    """PNGs of one run directory: evaluation return, critic loss and actor objective, and the
+    Stackelberg diagnostics (|D|, |∇θJ|, cos(D, ∇θJ), critic residual, CG residual) against
+    steps. Written to ``out`` (default ``RUN/plots``); returns their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run = Path(run)
+    out = Path(out) if out is not None else run / "plots"
+    out.mkdir(parents=True, exist_ok=True)
+    progress = read_csv(run / "progress.csv")
+    diagnostics = read_csv(run / "diagnostics.csv") if (run / "diagnostics.csv").exists() else []
+    paths = [plot_learning_curves({run.name: run}, out / "eval_return.png", title=str(run))]
+
+    def panel_figure(name, rows, panels):
+        fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), dpi=110)
+        for ax, (key, label, log) in zip(axes, panels, strict=True):
+            xs = [r["step"] for r in rows if r[key] == r[key]]
+            ys = [r[key] for r in rows if r[key] == r[key]]
+            ax.plot(xs, ys)
+            if not ys:
+                ax.text(
+                    0.5, 0.5, "not computed by this algorithm", ha="center", transform=ax.transAxes
+                )
+            ax.set_title(label)
+            ax.set_xlabel("environment steps")
+            if log and ys and min(ys) > 0:
+                ax.set_yscale("log")
+            ax.grid(alpha=0.3)
+        fig.tight_layout()
+        fig.savefig(out / name)
+        plt.close(fig)
+        paths.append(out / name)
+
+    rows = diagnostics or progress
+    panel_figure(
+        "losses.png",
+        rows,
+        [
+            ("critic_loss", "critic loss (TD)", True),
+            ("actor_objective", "actor objective J", False),
+        ],
+    )
+    panel_figure(
+        "diagnostics.png",
+        rows,
+        [
+            ("d_norm", "|D|", True),
+            ("dpg_norm", "|∇θJ|", True),
+            ("cos_d_dpg", "cos(D, ∇θJ)", False),
+            ("critic_residual", "mean (Q(s, π(s)) - y)²", True),
+            ("cg_residual", "CG relative residual", True),
+        ],
+    )
+    return paths
