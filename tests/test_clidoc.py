@@ -1,0 +1,29 @@
+"""The CLI reference is generated from the config and matches `stackrl train --help`."""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from pathlib import Path
+
+from stackrl.algos.config import Config
+from stackrl.cli import main
+from stackrl.experiments.clidoc import field_docs, render
+
+ROOT = Path(__file__).parents[1]
+
+
+def test_committed_cli_reference_is_the_generated_one():
+    assert (ROOT / "docs" / "cli.md").read_text() == render(), (
+        "docs/cli.md is stale: run python -m stackrl.experiments.clidoc > docs/cli.md"
+    )
+
+
+def test_every_field_and_its_help_text_appear_in_train_help(capsys, monkeypatch):
+    monkeypatch.setenv("COLUMNS", "400")
+    assert main(["train", "--help"]) == 0
+    help_text = " ".join(re.sub(r"[│╭╮╰╯─]", " ", capsys.readouterr().out).split())
+    docs = field_docs()
+    for f in dataclasses.fields(Config):
+        assert f"--{f.name.replace('_', '-')}" in help_text, f.name
+        assert docs[f.name] in help_text, (f.name, docs[f.name])
