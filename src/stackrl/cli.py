@@ -17,7 +17,7 @@ USAGE = """usage: stackrl COMMAND [ARGS]
 
 commands:
   train      train an agent (stackrl train --help lists every config field)
-  evaluate   evaluate a trained run: stackrl evaluate DIR [--episodes N] [--json]
+  evaluate   evaluate a trained run: stackrl evaluate DIR [--episodes N] [--json] [--video F.mp4]
   list       list algorithms and hyper-parameter presets
   plot       plot one run: stackrl plot RUN_DIR [--out DIR]
   toy        toy examples of Sec. 6.1: stackrl toy --example {1,2} --method {ddpg,sddpg,fsddpg,all}
@@ -80,15 +80,26 @@ def cmd_evaluate(args: list[str]) -> int:
     parser.add_argument("--episodes", type=int, default=10, help="episodes to run (>= 1)")
     parser.add_argument("--seed", type=int, default=None, help="seed of the first episode")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--video", default=None, help="also render the episodes to this MP4")
     ns = parser.parse_args(args)
     if ns.episodes < 1:
         raise UsageError(f"--episodes={ns.episodes}: must be an integer >= 1")
+    if ns.video is not None:
+        from stackrl.experiments.video import choose_mujoco_gl
+
+        choose_mujoco_gl()  # before MuJoCo is imported
 
     from stackrl.train.agent import load
 
     agent = load(ns.path)
     seed = ns.seed if ns.seed is not None else agent.cfg.seed + 20_000
-    mean, std = agent.evaluate(ns.episodes, seed=seed)
+    if ns.video is not None:
+        from stackrl.experiments.video import record
+
+        mean, std, frames = record(agent, ns.video, ns.episodes, seed)
+        print(f"video: {ns.video} ({frames} frames)")
+    else:
+        mean, std = agent.evaluate(ns.episodes, seed=seed)
     if ns.json:
         print(json.dumps({"mean_return": mean, "std_return": std, "episodes": ns.episodes}))
     else:
