@@ -194,3 +194,23 @@ def test_cli_train_writes_run_directory_and_evaluate_reads_it(tmp_path, capsys):
         "2000",
         "2500",
     ]
+
+
+def test_observation_normalization_trains_saves_and_resumes(tmp_path):
+    kw = dict(normalize_obs=True, steps=3000)
+    straight = fast_agent("fstd3", seed=1, **kw)
+    straight.learn()
+    assert straight.obs_norm.count > 3000 and np.all(straight.obs_norm.var > 0)
+    first = fast_agent("fstd3", seed=1, **kw)
+    first.attach(tmp_path / "run")
+    first.learn(2000)
+    second = fast_agent("fstd3", seed=1, **kw)
+    second.attach(tmp_path / "run", resume=True)
+    second.learn()
+    for a, b in zip(leaves(straight.state), leaves(second.state), strict=True):
+        np.testing.assert_array_equal(a, b)
+    obs = straight.buffer.obs[:16]
+    straight.save(tmp_path / "a.pkl")
+    np.testing.assert_array_equal(stackrl.load(tmp_path / "a.pkl").act(obs), straight.act(obs))
+    plain = fast_agent("fstd3", seed=1, steps=3000)
+    assert not np.array_equal(plain.act(obs), straight.act(obs))

@@ -73,6 +73,9 @@ class Config:
     expl_noise: float = 0.1
     """Gaussian exploration noise std, in units of the action half-range."""
 
+    normalize_obs: bool = False
+    """Standardise observations by their running mean and std (off in both presets)."""
+
     curvature: str = "none"
     """Stackelberg correction: `none` (DPG), `hessian` (S*), `gauss-newton` (FS*)."""
     solver: str = "block"

@@ -77,6 +77,40 @@ class _Mean:
         return self.sums[name] / n if n else float("nan")
 
 
+class ObsNormalizer:
+    """Running mean and variance of observations (Chan et al.'s parallel update); ``__call__``
+    standardises and clips to ±10. Disabled, it is the identity."""
+
+    def __init__(self, dim: int, enabled: bool):
+        self.enabled = enabled
+        self.mean = np.zeros(dim, np.float64)
+        self.var = np.ones(dim, np.float64)
+        self.count = 1e-4
+
+    def update(self, obs: np.ndarray) -> None:
+        if not self.enabled:
+            return
+        x = np.asarray(obs, np.float64).reshape(-1, self.mean.shape[0])
+        n, mean, var = x.shape[0], x.mean(0), x.var(0)
+        delta, total = mean - self.mean, self.count + n
+        self.mean = self.mean + delta * n / total
+        self.var = (self.var * self.count + var * n + delta**2 * self.count * n / total) / total
+        self.count = total
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        if not self.enabled:
+            return obs
+        z = (np.asarray(obs, np.float64) - self.mean) / np.sqrt(self.var + 1e-8)
+        return np.clip(z, -10.0, 10.0).astype(np.float32)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"mean": self.mean, "var": self.var, "count": self.count}
+
+    def load_state_dict(self, state: dict[str, Any] | None) -> None:
+        if state is not None:
+            self.mean, self.var, self.count = state["mean"], state["var"], state["count"]
+
+
 class Agent:
     """A deterministic actor-critic agent of any preset, with its environments and buffer."""
 
@@ -101,6 +135,7 @@ class Agent:
             )
         self.buffer = ReplayBuffer(self.obs_dim, self.learner.act_dim, cfg.buffer_size)
         self.rng = np.random.default_rng(cfg.seed)
+        self.obs_norm = ObsNormalizer(self.obs_dim, cfg.normalize_obs)
         self.step = 0
         self.episodes = 0
         self.eval_index = 0
@@ -127,7 +162,7 @@ class Agent:
 
     def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
         """Action for one observation (or a batch); adds exploration noise unless deterministic."""
-        a = self._policy(np.asarray(obs, np.float32).reshape(-1, self.obs_dim))
+        a = self._policy(self.obs_norm(np.asarray(obs, np.float32).reshape(-1, self.obs_dim)))
         if not deterministic:
             noise = self.rng.normal(0.0, self.cfg.expl_noise, a.shape) * self.learner.half_range
             a = np.clip(a + noise, self.learner.low, self.learner.high)
@@ -238,14 +273,16 @@ class Agent:
                 if self.obs is None:
                     seed = cfg.seed if self.episodes == 0 else None
                     self.obs, _ = env.reset(seed=seed)
+                    self.obs_norm.update(self.obs)
                     self.episode_return, self.episode_length = 0.0, 0
                 if self.step < cfg.start_steps:
                     action = self.rng.uniform(low, high).astype(np.float32)
                 else:
-                    action = self._policy(np.asarray(self.obs, np.float32)[None])[0]
+                    action = self._policy(self.obs_norm(np.asarray(self.obs, np.float32)[None]))[0]
                     noise = self.rng.normal(0.0, cfg.expl_noise, action.shape) * half
                     action = np.clip(action + noise, low, high).astype(np.float32)
                 next_obs, reward, term, trunc, _ = env.step(action)
+                self.obs_norm.update(next_obs)
                 self.buffer.add(self.obs, action, reward, next_obs, term)
                 self.episode_return += float(reward)
                 self.episode_length += 1
@@ -286,6 +323,9 @@ class Agent:
     def _update(self, grad_shape: tuple[int, int, int]) -> bool:
         """One update burst; True if it diverged and the run was rolled back."""
         batches = self.buffer.sample(self.rng, grad_shape)
+        if self.obs_norm.enabled:  # the buffer keeps raw observations
+            norm = self.obs_norm
+            batches = batches._replace(obs=norm(batches.obs), next_obs=norm(batches.next_obs))
         t0 = time.perf_counter()
         self.state, metrics = self.learner.burst(self.state, batches)
         metrics = jax.device_get(metrics)
@@ -376,6 +416,7 @@ class Agent:
             "format": CHECKPOINT_FORMAT,
             "config": self.cfg.to_dict(),
             "state": jax.device_get(self.state),
+            "obs_norm": self.obs_norm.state_dict(),
         }
         if include_buffer:
             snap.update(
@@ -423,6 +464,7 @@ class Agent:
                 "(different observation/action sizes or layer sizes)"
             )
         self.state = jax.tree_util.tree_unflatten(treedef, [jnp.asarray(x) for x in leaves])
+        self.obs_norm.load_state_dict(snap.get("obs_norm"))
         self._refresh_policy()
 
     def _load_checkpoint(self, path: Path, check_config: bool = True) -> None:
