@@ -103,3 +103,19 @@ def test_resume_of_a_foreign_directory_is_refused_and_of_an_early_killed_run_sta
     args += ["--eval-every", "300", "--eval-episodes", "1"]
     assert main(["train", *FAST, *args, "--out", str(early), "--resume"]) == 0
     assert (early / "checkpoint" / "state.pkl").exists()
+
+
+def test_track_without_wandb_is_refused_and_with_it_logs_offline(tmp_path, capsys, monkeypatch):
+    import importlib.util
+
+    out = tmp_path / "run"
+    args = ["train", *FAST, "--steps", "300", "--start-steps", "100", "--update-after", "100"]
+    args += ["--eval-every", "300", "--eval-episodes", "1", "--track", "--out", str(out)]
+    if importlib.util.find_spec("wandb") is None:
+        assert main(args) == 2
+        assert "stackrl[track]" in capsys.readouterr().err
+        assert not out.exists()
+    else:
+        monkeypatch.setenv("WANDB_MODE", "offline")
+        assert main(args) == 0
+        assert (out / "wandb").exists()

@@ -103,6 +103,10 @@ class Config:
     """Write TensorBoard events beside the CSV files."""
     progress: bool = True
     """Show a progress bar."""
+    track: bool = False
+    """Also log to Weights & Biases (needs `pip install 'stackrl[track]'`)."""
+    wandb_project: str = "stackrl"
+    """Weights & Biases project of --track."""
     on_divergence: str = "stop"
     """On a NaN/Inf loss, direction or parameter: `stop` (keep the last good checkpoint) or
     `rollback` (reload it, halve the actor step size, raise the damping 10x, go on)."""

@@ -150,6 +150,7 @@ class Agent:
         self._progress: CsvLog | None = None
         self._diagnostics: CsvLog | None = None
         self._tb = None
+        self._wandb = None
         self.last_eval: tuple[float, float] | None = None
         self.rollbacks = 0
         self._refresh_policy()
@@ -196,6 +197,14 @@ class Agent:
     def attach(self, out: str | Path, resume: bool = False) -> None:
         """Log and checkpoint into ``out``; with ``resume`` continue from its checkpoint."""
         out = Path(out)
+        if self.cfg.track:
+            try:
+                import wandb  # noqa: F401
+            except ImportError:
+                raise ConfigError(
+                    "--track needs Weights & Biases: pip install 'stackrl[track]' "
+                    "(or leave --track off; nothing else needs it)"
+                ) from None
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--out={str(out)!r} is a file; a run directory is required")
         ckpt = out / "checkpoint" / "state.pkl"
@@ -235,6 +244,20 @@ class Agent:
             from tensorboardX import SummaryWriter
 
             self._tb = SummaryWriter(str(out / "tb"))
+        if self.cfg.track:
+            import wandb
+
+            id_file = out / "wandb_id.txt"
+            if not id_file.exists():
+                atomic_write_bytes(id_file, wandb.util.generate_id().encode())
+            self._wandb = wandb.init(
+                project=self.cfg.wandb_project,
+                name=f"{self.cfg.env}/{self.cfg.algo}/seed-{self.cfg.seed}",
+                id=id_file.read_text().strip(),
+                resume="allow",
+                config=self.cfg.to_dict(),
+                dir=str(out),
+            )
 
     def _write_config(self) -> None:
         config = {"config": self.cfg.to_dict(), "versions": package_versions()}
@@ -245,10 +268,17 @@ class Agent:
         if self._tb is not None:
             self._tb.close()
             self._tb = None
+        if self._wandb is not None:
+            self._wandb.finish()
+            self._wandb = None
 
     def _scalar(self, tag: str, value: float) -> None:
-        if self._tb is not None and not math.isnan(value):
+        if math.isnan(value):
+            return
+        if self._tb is not None:
             self._tb.add_scalar(tag, value, self.step)
+        if self._wandb is not None:
+            self._wandb.log({tag: value}, step=self.step)
 
     # -- training -----------------------------------------------------------------------
     def learn(self, steps: int | None = None) -> Agent:
