@@ -7,6 +7,18 @@ from pathlib import Path
 from stackrl.train.files import read_csv
 
 
+def save_figure(fig, out: Path) -> Path:
+    """Lay out, write (creating the folder) and close a matplotlib figure."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
 def plot_learning_curves(
     runs: dict[str, Path], out: Path, title: str = "", with_direction: bool = False
 ) -> Path:
@@ -50,12 +62,7 @@ def plot_learning_curves(
         ax2.set_title("+1: the DPG direction, -1: against it")
         ax2.grid(alpha=0.3)
         ax2.legend()
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
 
 
 def plot_run(run: Path, out: Path | None = None) -> list[Path]:
@@ -89,10 +96,7 @@ def plot_run(run: Path, out: Path | None = None) -> list[Path]:
             if log and ys and min(ys) > 0:
                 ax.set_yscale("log")
             ax.grid(alpha=0.3)
-        fig.tight_layout()
-        fig.savefig(out / name)
-        plt.close(fig)
-        paths.append(out / name)
+        paths.append(save_figure(fig, out / name))
 
     rows = diagnostics or progress
     panel_figure(

@@ -66,6 +66,7 @@ import numpy as np
 
 from stackrl.algos.config import ConfigError
 from stackrl.core.stackelberg import actor_direction, actor_direction_and_info
+from stackrl.experiments.plots import save_figure
 
 EXAMPLES = (1, 2)
 METHODS = ("ddpg", "sddpg", "fsddpg")
@@ -857,12 +858,7 @@ def plot_sweep(claims: list[dict[str, Any]], out: Path) -> Path:
             ax.set_xlabel("A (actor lr)", fontsize=7)
             ax.set_title(f"{name}, {target}", fontsize=8)
     fig.suptitle("Where each claim holds (green) or not (red)", fontsize=10)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
 
 
 def plot_local_rate(
@@ -902,12 +898,7 @@ def plot_local_rate(
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
     fig.suptitle(f"toy {example}, A={lr:g}, B={critic_lr:g}, λ={damping:g}", fontsize=10)
-    fig.tight_layout()
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    plt.close(fig)
-    return out
+    return save_figure(fig, out)
 
 
 # --------------------------------------------------------------------------- command line
