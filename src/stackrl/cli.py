@@ -20,6 +20,7 @@ commands:
   evaluate   evaluate a trained run: stackrl evaluate DIR [--episodes N] [--json] [--video F.mp4]
   list       list algorithms and hyper-parameter presets
   plot       plot one run: stackrl plot RUN_DIR [--out DIR]
+  sweep      one run per (algo, env, seed), local processes or Ray: stackrl sweep --help
   toy        toy examples of Sec. 6.1: stackrl toy --example {1,2} --method {ddpg,sddpg,fsddpg,all}
   toy-rate   Theorem 1 constants at a toy's optimum: stackrl toy-rate --example {1,2}
 """
@@ -142,6 +143,12 @@ def cmd_plot(args: list[str]) -> int:
     return 0
 
 
+def cmd_sweep(args: list[str]) -> int:
+    from stackrl.experiments.sweep import cmd_sweep as sweep
+
+    return sweep(args)
+
+
 def cmd_toy(args: list[str]) -> int:
     from stackrl.experiments import toys
 
@@ -159,6 +166,7 @@ COMMANDS: dict[str, Callable[[list[str]], int]] = {
     "evaluate": cmd_evaluate,
     "list": cmd_list,
     "plot": cmd_plot,
+    "sweep": cmd_sweep,
     "toy": cmd_toy,
     "toy-rate": cmd_toy_rate,
 }

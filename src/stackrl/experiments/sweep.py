@@ -1,0 +1,165 @@
+"""`stackrl sweep`: one training run per (algo, env, seed), laid out as DIR/ENV/ALGO/seed-S.
+
+    stackrl sweep --algos td3,fstd3 --envs InvertedPendulum-v5 --seeds 0-4 --steps 300000 \\
+        --out results/mujoco --preset paper [--backend local|ray] [--workers K] \
+        [--address ADDR] [-- TRAIN_FLAGS...]
+
+Each run is a `stackrl train` subprocess (its output in DIR/ENV/ALGO/seed-S.log), so a run is
+isolated, killable and resumable: a finished run (its progress.csv reached --steps) is skipped, an
+interrupted one is resumed from its checkpoint. The local backend runs up to --workers runs at
+once; the Ray backend submits one task per (algo, env, seed group) to
+`ray.init(address=ADDR)` (`pip install 'stackrl[ray]'`), so the same command scales to a
+cluster. Flags after `--` go to every `stackrl train`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+from stackrl.algos.config import ALGOS, ConfigError
+
+
+@dataclass(frozen=True)
+class Run:
+    algo: str
+    env: str
+    seed: int
+    steps: int
+    preset: str
+    out: Path
+    extra: tuple[str, ...] = ()
+
+    def command(self) -> list[str]:
+        cmd = [sys.executable, "-m", "stackrl.cli", "train", "--algo", self.algo]
+        cmd += ["--env", self.env, "--seed", str(self.seed), "--steps", str(self.steps)]
+        cmd += ["--preset", self.preset, "--out", str(self.out), "--no-progress", *self.extra]
+        if self.out.exists():
+            cmd.append("--resume")
+        return cmd
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``0-4`` or ``0,2,7`` (or a mix, ``0-2,9``) -> sorted unique seeds."""
+    seeds: set[int] = set()
+    try:
+        for part in text.split(","):
+            if "-" in part.strip()[1:]:
+                lo, hi = part.split("-", 1)
+                lo_i, hi_i = int(lo), int(hi)
+                if hi_i < lo_i:
+                    raise ValueError
+                seeds.update(range(lo_i, hi_i + 1))
+            else:
+                seeds.add(int(part))
+    except ValueError:
+        raise ConfigError(
+            f"--seeds={text!r}: use a range like 0-4, a list like 0,2,7, or both (0-2,9)"
+        ) from None
+    if not seeds or min(seeds) < 0:
+        raise ConfigError(f"--seeds={text!r}: seeds must be integers >= 0")
+    return sorted(seeds)
+
+
+def finished_steps(run_dir: Path) -> int:
+    """The last evaluation step in a run's progress.csv (0 if none)."""
+    path = run_dir / "progress.csv"
+    if not path.exists():
+        return 0
+    last = 0
+    for line in path.read_text().splitlines()[1:]:
+        try:
+            last = max(last, int(line.split(",", 1)[0]))
+        except ValueError:
+            continue
+    return last
+
+
+def plan(algos, envs, seeds, steps, preset, out: Path, extra=()) -> list[Run]:
+    return [
+        Run(a, e, s, steps, preset, out / e / a / f"seed-{s}", tuple(extra))
+        for e in envs
+        for a in algos
+        for s in seeds
+    ]
+
+
+def execute(run: Run) -> str:
+    """Run one training to completion; 'skipped', 'finished' or 'failed (exit N)'."""
+    if finished_steps(run.out) >= run.steps:
+        return "skipped"
+    run.out.parent.mkdir(parents=True, exist_ok=True)
+    log = run.out.parent / f"{run.out.name}.log"  # beside the run: train refuses foreign files
+    with open(log, "a") as f:
+        code = subprocess.run(run.command(), stdout=f, stderr=subprocess.STDOUT).returncode
+    return "finished" if code == 0 else f"failed (exit {code}, see {log})"
+
+
+def run_local(runs: list[Run], workers: int) -> list[str]:
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(execute, runs))
+
+
+def run_ray(runs: list[Run], address: str | None, num_cpus: int | None = None) -> list[str]:
+    """One Ray task per (algo, env) seed group; each runs its seeds one after another."""
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("--backend ray needs Ray: pip install 'stackrl[ray]'") from None
+    if not ray.is_initialized():
+        ray.init(address=address, num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+
+    @ray.remote(num_cpus=1)
+    def group_task(group: list[Run]) -> list[str]:
+        return [execute(r) for r in group]
+
+    groups: dict[tuple[str, str], list[Run]] = {}
+    for r in runs:
+        groups.setdefault((r.env, r.algo), []).append(r)
+    futures = {key: group_task.remote(group) for key, group in groups.items()}
+    status = {}
+    for key, future in futures.items():
+        for r, s in zip(groups[key], ray.get(future), strict=True):
+            status[r] = s
+    return [status[r] for r in runs]
+
+
+def cmd_sweep(args: list[str]) -> int:
+    extra: list[str] = []
+    if "--" in args:
+        i = args.index("--")
+        args, extra = args[:i], args[i + 1 :]
+    parser = argparse.ArgumentParser(prog="stackrl sweep", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--algos", required=True, help="comma-separated, from `stackrl list`")
+    parser.add_argument("--envs", required=True, help="comma-separated environment ids")
+    parser.add_argument("--seeds", default="0-4", help="e.g. 0-4 or 0,2,7")
+    parser.add_argument("--steps", type=int, required=True)
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--preset", default="paper", choices=["paper", "standard"])
+    parser.add_argument("--backend", default="local", choices=["local", "ray"])
+    parser.add_argument("--address", default=None, help="Ray cluster address (ray backend)")
+    parser.add_argument("--workers", type=int, default=1, help="parallel runs (local backend)")
+    ns = parser.parse_args(args)
+    algos = [a for a in ns.algos.split(",") if a]
+    unknown = [a for a in algos if a not in ALGOS]
+    if unknown or not algos:
+        raise ConfigError(f"--algos: unknown {unknown}; valid algorithms: {', '.join(ALGOS)}")
+    envs = [e for e in ns.envs.split(",") if e]
+    if not envs:
+        raise ConfigError("--envs: give at least one environment id")
+    if ns.steps < 1 or ns.workers < 1:
+        raise ConfigError("--steps and --workers must be integers >= 1")
+    runs = plan(algos, envs, parse_seeds(ns.seeds), ns.steps, ns.preset, Path(ns.out), extra)
+    if ns.backend == "local":
+        results = run_local(runs, ns.workers)
+    else:
+        results = run_ray(runs, ns.address)
+    for r, status in zip(runs, results, strict=True):
+        print(f"{r.env:<28} {r.algo:<16} seed {r.seed:<4} {status}")
+    failed = sum(s.startswith("failed") for s in results)
+    print(f"{len(runs)} runs: {len(runs) - failed} ok, {failed} failed")
+    return 1 if failed else 0

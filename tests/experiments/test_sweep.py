@@ -1,0 +1,57 @@
+"""Tiny sweeps: 2 algos x 1 env x 2 seeds, local and on a local Ray cluster; skip and resume."""
+
+from __future__ import annotations
+
+import pytest
+
+from stackrl.algos.config import ConfigError
+from stackrl.cli import main
+from stackrl.experiments.sweep import finished_steps, parse_seeds
+from tests.train.helpers import read_rows
+
+TRAIN = ["--", "--start-steps", "100", "--update-after", "100", "--eval-every", "150"]
+TRAIN += ["--eval-episodes", "1", "--no-tensorboard"]
+
+
+def sweep(out, backend, steps=300, extra=()):
+    args = ["sweep", "--algos", "td3,fstd3", "--envs", "InvertedPendulum-v5", "--seeds", "0-1"]
+    args += ["--steps", str(steps), "--out", str(out), "--backend", backend, "--workers", "2"]
+    return main([*args, *extra, *TRAIN])
+
+
+@pytest.mark.parametrize("backend", ["local", "ray"])
+def test_sweep_runs_skips_and_resumes(tmp_path, capsys, backend):
+    if backend == "ray":
+        ray = pytest.importorskip("ray")
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        out = tmp_path / "sweep"
+        assert sweep(out, backend, steps=150) == 0
+        runs = sorted(p for p in out.glob("*/*/seed-*") if p.is_dir())
+        assert [r.relative_to(out).as_posix() for r in runs] == [
+            "InvertedPendulum-v5/fstd3/seed-0",
+            "InvertedPendulum-v5/fstd3/seed-1",
+            "InvertedPendulum-v5/td3/seed-0",
+            "InvertedPendulum-v5/td3/seed-1",
+        ]
+        assert all(finished_steps(r) == 150 for r in runs)
+        capsys.readouterr()
+        assert sweep(out, backend, steps=150) == 0  # all finished: skipped
+        assert capsys.readouterr().out.count("skipped") == 4
+        assert sweep(out, backend, steps=300) == 0  # longer: every run resumes from 150
+        for r in runs:
+            assert [row["step"] for row in read_rows(r / "progress.csv")] == ["150", "300"]
+    finally:
+        if backend == "ray":
+            ray.shutdown()
+
+
+def test_seed_parsing_and_bad_sweeps(tmp_path, capsys):
+    assert parse_seeds("0-2,7") == [0, 1, 2, 7]
+    assert parse_seeds("3") == [3]
+    for bad in ("2-0", "a", "", "-1"):
+        with pytest.raises(ConfigError):
+            parse_seeds(bad)
+    args = ["sweep", "--envs", "InvertedPendulum-v5", "--steps", "10", "--out", str(tmp_path)]
+    assert main([*args, "--algos", "nope"]) == 2
+    assert "valid algorithms" in capsys.readouterr().err
