@@ -50,6 +50,7 @@ def render() -> str:
         "stackrl evaluate DIR [--episodes N] [--seed S] [--json]",
         "stackrl plot RUN_DIR [--out DIR]",
         "stackrl list",
+        "stackrl sweep --algos A,B --envs X,Y --seeds 0-4 --steps N --out DIR [--backend ray]",
         "stackrl toy --example {1,2} --method {ddpg,sddpg,fsddpg,all} ...",
         "stackrl toy-rate --example {1,2} ...",
         "```",
