@@ -17,12 +17,10 @@ import time
 import jax
 import numpy as np
 
-from stackrl.algos.config import ALGOS, resolve
+from stackrl.algos.config import ALGOS, DENSE_HESSIAN_LIMIT, forms_dense_hessian, resolve
 from stackrl.algos.learner import Batch, Learner
 
 OBS_DIM, ACT_DIM = 17, 6
-# A dense |w| x |w| Hessian in float32 (plus its |w| HVPs) stops being practical here.
-DENSE_HESSIAN_LIMIT = 20_000
 
 
 def n_params(tree) -> int:
@@ -39,11 +37,7 @@ def time_preset(
     learner = Learner(cfg, OBS_DIM, -np.ones(ACT_DIM), np.ones(ACT_DIM))
     state = learner.init(jax.random.PRNGKey(0))
     n_w = n_params(state.critic) // learner.n_critics
-    if (
-        cfg.curvature == "hessian"
-        and cfg.solver in ("exact", "block")
-        and n_w > DENSE_HESSIAN_LIMIT
-    ):
+    if forms_dense_hessian(cfg) and n_w > DENSE_HESSIAN_LIMIT:
         return None, n_w
     rng = np.random.default_rng(0)
     shape = (burst, cfg.critic_updates, cfg.batch_size)

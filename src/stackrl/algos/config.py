@@ -16,6 +16,14 @@ from typing import Any
 
 from stackrl.core.stackelberg import CURVATURES, ESTIMATORS, SOLVERS
 
+# The dense |w| x |w| Hessian (hessian curvature with the exact or block solver) is refused
+# above this many critic parameters: 4|w|² bytes and |w| Hessian-vector products per update.
+DENSE_HESSIAN_LIMIT = 20_000
+
+
+def forms_dense_hessian(cfg: Config) -> bool:
+    return cfg.curvature == "hessian" and cfg.solver in ("exact", "block")
+
 
 class ConfigError(ValueError):
     """A configuration value or combination is not allowed; the message says what is."""

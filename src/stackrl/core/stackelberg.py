@@ -113,6 +113,18 @@ def _padding_identity(n: int, o: int, dtype) -> jax.Array:
     return mask[:, :, None] * jnp.eye(o, dtype=dtype)
 
 
+def _solve_leaf_blocks(
+    blocks: jax.Array, b_leaf: jax.Array, n: int, o: int, damping: float
+) -> jax.Array:
+    """Solve one array's ``(nb, o, o)`` blocks (+ damping) against its part of ``b``; the
+    padded tail of the last block gets an identity so it solves to 0."""
+    nb, pad = _pad_blocks(n, o)
+    dtype = b_leaf.dtype
+    blocks = blocks + damping * jnp.eye(o, dtype=dtype) + _padding_identity(n, o, dtype)
+    x = block_diagonal_solve(blocks, jnp.pad(b_leaf, (0, pad)).reshape(nb, o))
+    return x.reshape(-1)[:n]
+
+
 def block_solve_from_rows(
     rows: jax.Array,
     scale: float,
@@ -133,9 +145,7 @@ def block_solve_from_rows(
         nb, pad = _pad_blocks(n, o)
         gp = jnp.pad(g, ((0, 0), (0, pad))).reshape(g.shape[0], nb, o)
         blocks = scale * jnp.einsum("rbi,rbj->bij", gp, gp)
-        blocks = blocks + damping * jnp.eye(o, dtype=b.dtype) + _padding_identity(n, o, b.dtype)
-        x = block_diagonal_solve(blocks, jnp.pad(b_leaf, (0, pad)).reshape(nb, o))
-        out.append(x.reshape(-1)[:n])
+        out.append(_solve_leaf_blocks(blocks, b_leaf, n, o, damping))
     return jnp.concatenate(out)
 
 
@@ -155,10 +165,7 @@ def block_solve_from_matrix(
         nb, pad = _pad_blocks(n, o)
         mp = jnp.pad(m, ((0, pad), (0, pad))).reshape(nb, o, nb, o)
         idx = jnp.arange(nb)
-        blocks = mp[idx, :, idx, :]
-        blocks = blocks + damping * jnp.eye(o, dtype=b.dtype) + _padding_identity(n, o, b.dtype)
-        x = block_diagonal_solve(blocks, jnp.pad(b_leaf, (0, pad)).reshape(nb, o))
-        out.append(x.reshape(-1)[:n])
+        out.append(_solve_leaf_blocks(mp[idx, :, idx, :], b_leaf, n, o, damping))
     return jnp.concatenate(out)
 
 

@@ -55,21 +55,13 @@ def record(agent, path: Path, episodes: int, seed: int) -> tuple[float, float, i
         import imageio.v2 as imageio
     except ImportError:
         raise ConfigError("--video needs imageio: pip install 'stackrl[video]'") from None
+    from stackrl.train.agent import run_episode
     from stackrl.train.envs import make_env
 
     cfg = agent.cfg
     env = make_env(cfg.env, {**_kwargs(cfg.env_kwargs), "render_mode": "rgb_array"})
-    frames, returns = [], []
-    for ep in range(episodes):
-        obs, _ = env.reset(seed=seed + ep)
-        frames.append(env.render())
-        total, done = 0.0, False
-        while not done:
-            obs, r, term, trunc, _ = env.step(agent.act(obs))
-            frames.append(env.render())
-            total += float(r)
-            done = term or trunc
-        returns.append(total)
+    frames: list = []
+    returns = [run_episode(env, agent.act, seed + ep, frames) for ep in range(episodes)]
     fps = int(env.metadata.get("render_fps", 30))
     env.close()
     path = Path(path)

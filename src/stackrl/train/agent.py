@@ -23,7 +23,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from stackrl.algos.config import Config, ConfigError, resolve, validate
+from stackrl.algos.config import (
+    DENSE_HESSIAN_LIMIT,
+    Config,
+    ConfigError,
+    forms_dense_hessian,
+    resolve,
+    validate,
+)
 from stackrl.algos.learner import METRICS, Learner, summarize
 from stackrl.core.networks import numpy_actor
 from stackrl.train import envs
@@ -43,6 +50,11 @@ PROGRESS_COLUMNS = [
     *_MEANED,
 ]
 DIAGNOSTIC_COLUMNS = ["step", "actor_updates", *_MEANED, "update_ms"]
+
+
+def checkpoint_path(run_dir: Path) -> Path:
+    """Where a run directory keeps its (atomically written) checkpoint."""
+    return Path(run_dir) / "checkpoint" / "state.pkl"
 
 
 class TrainingDiverged(RuntimeError):
@@ -121,17 +133,16 @@ class Agent:
         if eval_env is None and env is None:
             eval_env = envs.make_env(cfg.env, cfg.env_kwargs)
         self.eval_env = eval_env  # None: evaluate on the training env (an Env instance given)
-        obs_space, act_space = self.env.observation_space, self.env.action_space
-        self.obs_dim = int(np.prod(obs_space.shape))
-        self.learner = Learner(cfg, self.obs_dim, act_space.low, act_space.high)
+        self.obs_dim = int(np.prod(self.env.observation_space.shape))
+        self.learner = self._build_learner()
         self.state = self.learner.init(jax.random.PRNGKey(cfg.seed))
         n_w = sum(int(x.size) for x in jax.tree_util.tree_leaves(self.state.critic))
         n_w //= self.learner.n_critics
-        if cfg.curvature == "hessian" and cfg.solver in ("exact", "block") and n_w > 20_000:
+        if forms_dense_hessian(cfg) and n_w > DENSE_HESSIAN_LIMIT:
             raise ConfigError(
                 f"--curvature=hessian --solver={cfg.solver} forms the dense Hessian of the "
-                f"critic's {n_w} parameters ({4 * n_w**2 / 1e9:.1f} GB); allowed up to 20000 "
-                "parameters: use --solver=cg or smaller --critic-hidden"
+                f"critic's {n_w} parameters ({4 * n_w**2 / 1e9:.1f} GB); allowed up to "
+                f"{DENSE_HESSIAN_LIMIT} parameters: use --solver=cg or smaller --critic-hidden"
             )
         self.buffer = ReplayBuffer(self.obs_dim, self.learner.act_dim, cfg.buffer_size)
         self.rng = np.random.default_rng(cfg.seed)
@@ -154,6 +165,10 @@ class Agent:
         self.last_eval: tuple[float, float] | None = None
         self.rollbacks = 0
         self._refresh_policy()
+
+    def _build_learner(self) -> Learner:
+        space = self.env.action_space
+        return Learner(self.cfg, self.obs_dim, space.low, space.high)
 
     # -- acting ------------------------------------------------------------------------
     def _refresh_policy(self) -> None:
@@ -180,15 +195,7 @@ class Agent:
             seeds = [int(x) for x in seeds.generate_state(episodes)]
         else:
             seeds = [seed + ep for ep in range(episodes)]
-        returns = []
-        for ep in range(episodes):
-            obs, _ = env.reset(seed=seeds[ep])
-            total, done = 0.0, False
-            while not done:
-                obs, r, term, trunc, _ = env.step(self.act(obs))
-                total += float(r)
-                done = term or trunc
-            returns.append(total)
+        returns = [run_episode(env, self.act, s) for s in seeds]
         if env is self.env:  # the training episode was interrupted; start a fresh one
             self.obs = None
         return float(np.mean(returns)), float(np.std(returns))
@@ -207,7 +214,7 @@ class Agent:
                 ) from None
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--out={str(out)!r} is a file; a run directory is required")
-        ckpt = out / "checkpoint" / "state.pkl"
+        ckpt = checkpoint_path(out)
         ours = {"config.json", "progress.csv", "diagnostics.csv", "tb", "checkpoint"}
         killed_early = out.is_dir() and {p.name for p in out.iterdir()} <= ours
         if resume and not ckpt.exists() and killed_early:
@@ -289,7 +296,6 @@ class Agent:
             return self
         env, learner = self.env, self.learner
         low, high = learner.low, learner.high
-        half = learner.half_range
         grad_shape = (cfg.update_every, cfg.critic_updates, cfg.batch_size)
         start_wall, start_step = time.perf_counter(), self.step
         wall_offset = self.wall_time
@@ -308,9 +314,7 @@ class Agent:
                 if self.step < cfg.start_steps:
                     action = self.rng.uniform(low, high).astype(np.float32)
                 else:
-                    action = self._policy(self.obs_norm(np.asarray(self.obs, np.float32)[None]))[0]
-                    noise = self.rng.normal(0.0, cfg.expl_noise, action.shape) * half
-                    action = np.clip(action + noise, low, high).astype(np.float32)
+                    action = self.act(self.obs, deterministic=False).astype(np.float32)
                 next_obs, reward, term, trunc, _ = env.step(action)
                 self.obs_norm.update(next_obs)
                 self.buffer.add(self.obs, action, reward, next_obs, term)
@@ -377,7 +381,7 @@ class Agent:
     def _diverged(self, problem: str) -> None:
         """Stop, or roll back to the last checkpoint with a smaller step / more damping."""
         where = f"training diverged at step {self.step}: {problem}"
-        ckpt = None if self.out is None else self.out / "checkpoint" / "state.pkl"
+        ckpt = None if self.out is None else checkpoint_path(self.out)
         if self.cfg.on_divergence != "rollback" or self.rollbacks >= self.cfg.max_rollbacks:
             kept = f"; the last good checkpoint is {ckpt}" if ckpt and ckpt.exists() else ""
             raise TrainingDiverged(where + kept)
@@ -388,9 +392,7 @@ class Agent:
         if old.is_stackelberg:
             changes["damping"] = max(old.damping * 10, 1e-8)
         self.cfg = dataclasses.replace(old, **changes)
-        self.learner = Learner(
-            self.cfg, self.obs_dim, self.env.action_space.low, self.env.action_space.high
-        )
+        self.learner = self._build_learner()
         self._load_checkpoint(ckpt, check_config=False)
         for log in (self._progress, self._diagnostics):
             if log is not None:  # rows written after the checkpoint are replayed
@@ -474,7 +476,7 @@ class Agent:
         """Everything needed to resume, written atomically to ``out/checkpoint/state.pkl``."""
         if self.out is None:
             raise ConfigError("save_checkpoint: the agent has no run directory (attach one)")
-        atomic_pickle(self.out / "checkpoint" / "state.pkl", self._snapshot(include_buffer=True))
+        atomic_pickle(checkpoint_path(self.out), self._snapshot(include_buffer=True))
 
     def save(self, path: str | Path, include_buffer: bool = False) -> None:
         """Save configuration and parameters (and, optionally, the replay buffer and loop)."""
@@ -510,8 +512,7 @@ class Agent:
             self.cfg = dataclasses.replace(
                 self.cfg, actor_lr=saved["actor_lr"], damping=saved["damping"]
             )
-            act_space = self.env.action_space
-            self.learner = Learner(self.cfg, self.obs_dim, act_space.low, act_space.high)
+            self.learner = self._build_learner()
         diff = {
             k: (saved[k], given.get(k))
             for k in saved
@@ -551,6 +552,22 @@ class Agent:
             )
             self.env.reset(seed=self.cfg.seed + self.step)
             self.obs = None
+
+
+def run_episode(env, act, seed: int, frames: list | None = None) -> float:
+    """One episode with ``act(obs)`` from ``reset(seed=seed)``; its return. With ``frames``,
+    every rendered frame (after the reset and after each step) is appended to it."""
+    obs, _ = env.reset(seed=seed)
+    if frames is not None:
+        frames.append(env.render())
+    total, done = 0.0, False
+    while not done:
+        obs, r, term, trunc, _ = env.step(act(obs))
+        if frames is not None:
+            frames.append(env.render())
+        total += float(r)
+        done = term or trunc
+    return total
 
 
 def _divergence(summary: dict[str, float], params_finite: bool) -> str | None:
@@ -597,24 +614,22 @@ def make(algo: str, env: Any = "InvertedPendulum-v5", seed: int = 0, **overrides
         return Agent(cfg)
     if callable(env) and not isinstance(env, gym.Env):  # a factory: one env each
         train_env, eval_env = env(), env()
-        name = getattr(getattr(train_env, "spec", None), "id", None) or "custom"
-        cfg = resolve(algo, preset, env=name, seed=seed, **overrides)
-        return Agent(cfg, env=envs.prepare(train_env, name), eval_env=envs.prepare(eval_env, name))
-    cfg = resolve(
-        algo,
-        preset,
-        env=getattr(getattr(env, "spec", None), "id", None) or "custom",
-        seed=seed,
-        **overrides,
+    else:  # an instance: evaluated on itself
+        train_env, eval_env = env, None
+    name = getattr(getattr(train_env, "spec", None), "id", None) or "custom"
+    cfg = resolve(algo, preset, env=name, seed=seed, **overrides)
+    return Agent(
+        cfg,
+        env=envs.prepare(train_env, name),
+        eval_env=None if eval_env is None else envs.prepare(eval_env, name),
     )
-    return Agent(cfg, env=envs.prepare(env, cfg.env))
 
 
 def load(path: str | Path, env: Any = None) -> Agent:
     """Load an agent saved with :meth:`Agent.save`, a checkpoint file, or a run directory."""
     path = Path(path)
     if path.is_dir():
-        path = path / "checkpoint" / "state.pkl"
+        path = checkpoint_path(path)
     snap = _read_snapshot(path)
     cfg = Config.from_dict(snap["config"])
     agent = Agent(cfg, env=None if env is None else envs.prepare(env, cfg.env))
