@@ -1,11 +1,15 @@
 """Benchmark (not a test): microseconds per full gradient step of every preset.
 
+    .venv/bin/python benchmarks/update_cost.py --targets        # issue #5 target 1
     .venv/bin/python benchmarks/update_cost.py [--sizes paper,standard] [--algos td3,fstd3]
 
 A gradient step is what one update of the loop costs: the critic update(s), the actor update
 (every `policy_delay` steps, averaged in), and the target updates, inside one jitted burst of
 `--burst` steps, HalfCheetah-v5 dimensions (17-dim observations, 6-dim actions). The median
-over repeats is printed, with the ratio to `td3` at the same size measured in the same run.
+over repeats is printed, with the ratio to the baseline measured in the same run (`td3`
+at the same size and batch; for `--targets`, the baseline each target names).
+
+An algorithm may carry overrides: `fstd3+block_size=4`, `sddpg+batch_size=256`.
 """
 
 from __future__ import annotations
@@ -27,10 +31,27 @@ def n_params(tree) -> int:
     return sum(int(np.prod(x.shape)) for x in jax.tree_util.tree_leaves(tree))
 
 
-def time_preset(
-    algo: str, size: str, burst: int, repeats: int, batch_size: int | None, hidden=None
-):
-    overrides = {} if batch_size is None else {"batch_size": batch_size}
+def parse_spec(spec: str) -> tuple[str, dict]:
+    """``algo+field=value+...`` -> (algo, overrides); values are int, float or str."""
+    algo, *pairs = spec.split("+")
+    overrides = {}
+    for pair in pairs:
+        key, value = pair.split("=", 1)
+        for cast in (int, float):
+            try:
+                value = cast(value)
+                break
+            except ValueError:
+                pass
+        overrides[key] = value
+    return algo, overrides
+
+
+def time_spec(spec: str, size: str, burst: int, repeats: int, batch_size=None, hidden=None):
+    """Median µs per gradient step of ``spec`` (None where a dense Hessian is too big)."""
+    algo, overrides = parse_spec(spec)
+    if batch_size is not None:
+        overrides.setdefault("batch_size", batch_size)
     if hidden is not None:
         overrides.update(actor_hidden=hidden, critic_hidden=hidden)
     cfg = resolve(algo, size, **overrides)
@@ -59,8 +80,53 @@ def time_preset(
     return statistics.median(times), n_w
 
 
+# (label, size, batch, spec, baseline spec, allowed ratio or None to just report)
+TARGETS = [
+    *[
+        row
+        for size in ("paper", "standard")
+        for batch in (100, 256)
+        for row in [
+            ("fstd3 vs td3", size, batch, "fstd3", "td3", 1.5),
+            ("fstd3 block 4 vs block 1", size, batch, "fstd3+block_size=4", "fstd3", 1.5),
+            ("fstd3-cg (5 it) vs td3", size, batch, "fstd3-cg", "td3", 3.0),
+        ]
+    ],
+    ("sddpg (exact) vs fsddpg", "paper", 100, "sddpg", "fsddpg", None),
+    ("sddpg-bd vs fsddpg", "paper", 100, "sddpg-bd", "fsddpg", None),
+]
+
+
+def run_targets(burst: int, repeats: int) -> None:
+    cache: dict[tuple, float | None] = {}
+
+    def cost(size, batch, spec):
+        key = (size, batch, spec)
+        if key not in cache:
+            cache[key] = time_spec(spec, size, burst, repeats, batch)[0]
+        return cache[key]
+
+    print(
+        f"{'target':<26} {'size':<9} {'B':>4} {'us/step':>9} {'baseline':>9} {'ratio':>7} "
+        f"{'allowed':>8}  verdict"
+    )
+    for label, size, batch, spec, base_spec, allowed in TARGETS:
+        base, us = cost(size, batch, base_spec), cost(size, batch, spec)
+        if us is None:
+            print(f"{label:<26} {size:<9} {batch:>4} {'infeasible (dense Hessian)':>28}")
+            continue
+        ratio = us / base
+        verdict = "report" if allowed is None else ("met" if ratio <= allowed else "NOT met")
+        allowed_s = "-" if allowed is None else f"{allowed:.1f}"
+        print(
+            f"{label:<26} {size:<9} {batch:>4} {us:>9.1f} {base:>9.1f} {ratio:>7.2f} "
+            f"{allowed_s:>8}  {verdict}"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--targets", action="store_true", help="print issue #5 target 1")
     parser.add_argument("--sizes", default="paper,standard")
     parser.add_argument("--algos", default=",".join(ALGOS))
     parser.add_argument("--batch-size", type=int, default=None, help="default: the preset's")
@@ -68,19 +134,26 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--hidden", default=None, help="override both networks, e.g. 64x64")
     ns = parser.parse_args()
+    print(
+        f"jax {jax.__version__} on {jax.devices()[0].platform}; burst {ns.burst}, "
+        f"median of {ns.repeats}"
+    )
+    if ns.targets:
+        run_targets(ns.burst, ns.repeats)
+        return
     algos = ["td3", *[a for a in ns.algos.split(",") if a != "td3"]]  # the baseline first
-    print(f"{'size':<9} {'algo':<16} {'|w|':>7} {'us/step':>10} {'/ td3':>8}")
+    hidden = tuple(int(h) for h in ns.hidden.split("x")) if ns.hidden else None
+    print(f"{'size':<9} {'algo':<22} {'|w|':>7} {'us/step':>10} {'/ td3':>8}")
     for size in ns.sizes.split(","):
         base = None
-        for algo in algos:
-            hidden = tuple(int(h) for h in ns.hidden.split("x")) if ns.hidden else None
-            us, n_w = time_preset(algo, size, ns.burst, ns.repeats, ns.batch_size, hidden)
-            if algo == "td3":
+        for spec in algos:
+            us, n_w = time_spec(spec, size, ns.burst, ns.repeats, ns.batch_size, hidden)
+            if spec == "td3":
                 base = us
             if us is None:
-                print(f"{size:<9} {algo:<16} {n_w:>7} {'infeasible':>10} {'-':>8}  (dense Hessian)")
+                print(f"{size:<9} {spec:<22} {n_w:>7} {'infeasible':>10} {'-':>8}  (dense Hessian)")
             else:
-                print(f"{size:<9} {algo:<16} {n_w:>7} {us:>10.1f} {us / base:>8.2f}")
+                print(f"{size:<9} {spec:<22} {n_w:>7} {us:>10.1f} {us / base:>8.2f}")
 
 
 if __name__ == "__main__":

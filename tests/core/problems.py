@@ -33,6 +33,21 @@ def q_fn(w, obs, act):
     return mlp(w, jnp.concatenate([obs, act], axis=-1))[:, 0]
 
 
+def q_taps(w, obs, act):
+    """:func:`q_fn` with its per-sample gradient factors (the fast Gauss-Newton path)."""
+    from stackrl.core.stackelberg import LeafFactor, Taps, mlp_taps
+
+    layers = [(layer["w"], layer["b"]) for layer in w]
+    x = jnp.concatenate([obs, act], axis=-1)
+    q, dx, inputs, deltas = mlp_taps(layers, x, activation=jnp.tanh)
+    ones = jnp.ones((obs.shape[0], 1), obs.dtype)
+    factors = [
+        {"w": LeafFactor(a, d), "b": LeafFactor(ones, d)}
+        for a, d in zip(inputs, deltas, strict=True)
+    ]
+    return Taps(q, dx[:, obs.shape[1] :], factors)
+
+
 def make_problem(seed, obs_dim=3, act_dim=2, hidden=(4,), batch=8, dtype=jnp.float64):
     """θ, w, obs, targets for a random problem; targets are noisy so residuals are nonzero."""
     key = jax.random.PRNGKey(seed)

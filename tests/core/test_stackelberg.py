@@ -11,7 +11,7 @@ import pytest
 from jax.flatten_util import ravel_pytree
 
 from stackrl.core import stackelberg
-from tests.core.problems import make_problem, n_params, pi_fn, q_fn
+from tests.core.problems import make_problem, n_params, pi_fn, q_fn, q_taps
 from tests.core.reference import listing_transcription, reference_direction
 
 
@@ -258,3 +258,51 @@ def test_invalid_options_raise_value_error_naming_field(bad, message):
     theta, w, obs, y = make_problem(0)
     with pytest.raises(ValueError, match=message):
         stackelberg.actor_direction(q_fn, pi_fn, theta, w, obs, y, **bad)
+
+
+FACTORED = [
+    dict(solver=solver, block_size=o)
+    for solver, o in [("exact", 1), ("block", 1), ("block", 2), ("block", 3), ("cg", 1)]
+]
+
+
+@pytest.mark.parametrize("mode", FACTORED, ids=mode_id)
+@pytest.mark.parametrize("batch", BATCHES)
+def test_factored_gauss_newton_matches_dense_reference(mode, batch):
+    # The per-layer path (q_taps): exact through B x B or |w| x |w|, blocks inside a row of a
+    # kernel (2 divides the 4 hidden units) and across rows (3 does not), CG.
+    theta, w, obs, y = make_problem(6, batch=batch)
+    kw = dict(mode, curvature="gauss-newton", cg_iters=4, damping=1e-3, sign=-1.0)
+    got, info = actor_direction_and_info(q_fn, pi_fn, theta, w, obs, y, q_taps=q_taps, **kw)
+    want = reference_direction(q_fn, pi_fn, theta, w, obs, y, **kw)
+    assert rel_err(got, want) < 1e-9
+    dpg = actor_direction(q_fn, pi_fn, theta, w, obs, y, curvature="none")
+    assert rel_err(info.grad_theta_j, dpg) < 1e-12
+    generic, generic_info = actor_direction_and_info(q_fn, pi_fn, theta, w, obs, y, **kw)
+    assert rel_err(got, generic) < 1e-9
+    if mode["solver"] == "cg":
+        assert abs(float(info.cg_residual) - float(generic_info.cg_residual)) < 1e-9
+
+
+def test_factored_gauss_newton_rejects_taps_of_the_wrong_shape():
+    theta, w, obs, y = make_problem(0)
+
+    def bad_taps(w_, o, a):
+        taps = q_taps(w_, o, a)
+        return taps._replace(factors=taps.factors[:1])
+
+    with pytest.raises(ValueError, match="one LeafFactor per parameter array"):
+        stackelberg.actor_direction(q_fn, pi_fn, theta, w, obs, y, q_taps=bad_taps)
+
+
+@pytest.mark.parametrize("o", [2, 3, 4, 8, 9])
+def test_spd_block_solve_equals_general_solve(o):
+    from stackrl.core.solvers import block_diagonal_solve, spd_block_solve
+
+    rng = np.random.default_rng(o)
+    g = rng.normal(size=(20, o, o + 1))
+    blocks = g @ g.transpose(0, 2, 1) + 1e-3 * np.eye(o)
+    b = rng.normal(size=(20, o))
+    np.testing.assert_allclose(
+        spd_block_solve(blocks, b), block_diagonal_solve(blocks, b), rtol=1e-8, atol=1e-10
+    )

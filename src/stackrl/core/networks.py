@@ -14,6 +14,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from stackrl.core.stackelberg import LeafFactor, Taps, mlp_taps
+
 
 class MLP(nn.Module):
     """ReLU MLP; the last layer is linear. Layers are named ``Dense_0 .. Dense_k``."""
@@ -55,21 +57,37 @@ class Critic(nn.Module):
         return MLP(self.hidden, 1, name="net")(x)[..., 0]
 
 
+def dense_layers(params) -> list[tuple[jax.Array, jax.Array]]:
+    """``[(kernel, bias), ...]`` of an :class:`MLP` named ``net`` (Actor, Critic), in order."""
+    net = params["params"]["net"]
+    layers, i = [], 0
+    while f"Dense_{i}" in net:
+        layers.append((net[f"Dense_{i}"]["kernel"], net[f"Dense_{i}"]["bias"]))
+        i += 1
+    return layers
+
+
+def critic_taps(w, obs: jax.Array, act: jax.Array) -> Taps:
+    """:class:`Critic` ``Q_w(s, a)`` with its per-sample gradient factors (one forward and one
+    backward pass; see :func:`stackrl.core.stackelberg.mlp_taps`)."""
+    q, dx, inputs, deltas = mlp_taps(dense_layers(w), jnp.concatenate([obs, act], axis=-1))
+    ones = jnp.ones((obs.shape[0], 1), obs.dtype)
+    net = {
+        f"Dense_{i}": {"kernel": LeafFactor(a, d), "bias": LeafFactor(ones, d)}
+        for i, (a, d) in enumerate(zip(inputs, deltas, strict=True))
+    }
+    return Taps(q, dx[:, obs.shape[1] :], {"params": {"net": net}})
+
+
 def numpy_actor(params, center: np.ndarray, half_range: np.ndarray):
     """Return ``f(obs) -> action`` evaluating the actor in NumPy float32.
 
     One environment step needs one tiny forward pass; NumPy does it in a few microseconds,
     without a device dispatch. Parameters are copied once per call of this function.
     """
-    net = params["params"]["net"]
-    layers = []
-    i = 0
-    while f"Dense_{i}" in net:
-        layer = net[f"Dense_{i}"]
-        layers.append(
-            (np.asarray(layer["kernel"], np.float32), np.asarray(layer["bias"], np.float32))
-        )
-        i += 1
+    layers = [
+        (np.asarray(k, np.float32), np.asarray(b, np.float32)) for k, b in dense_layers(params)
+    ]
     center = np.asarray(center, np.float32)
     half = np.asarray(half_range, np.float32)
 

@@ -55,3 +55,32 @@ def block_diagonal_solve(blocks: jax.Array, b_blocks: jax.Array) -> jax.Array:
     if blocks.shape[-1] == 1:
         return b_blocks / blocks[..., 0]
     return jnp.linalg.solve(blocks, b_blocks[..., None])[..., 0]
+
+
+# Largest block the unrolled Cholesky handles; larger blocks go to the batched LAPACK solve,
+# which on CPU costs ~20x more per small block (measured: 16384 4x4 blocks, 8.5 ms vs 0.36).
+UNROLLED_CHOLESKY_MAX = 8
+
+
+def spd_block_solve(blocks: jax.Array, b_blocks: jax.Array) -> jax.Array:
+    """:func:`block_diagonal_solve` for symmetric positive definite blocks.
+
+    Blocks of size <= ``UNROLLED_CHOLESKY_MAX`` are factored by a Cholesky written out entry by
+    entry, vectorized over the blocks (elementwise work on ``n``-long arrays); a singular
+    block gives inf/NaN, as the general solver does."""
+    o = blocks.shape[-1]
+    if o == 1 or o > UNROLLED_CHOLESKY_MAX:
+        return block_diagonal_solve(blocks, b_blocks)
+    low = [[None] * o for _ in range(o)]
+    for j in range(o):
+        low[j][j] = jnp.sqrt(blocks[:, j, j] - sum(low[j][k] ** 2 for k in range(j)))
+        for i in range(j + 1, o):
+            dot = sum(low[i][k] * low[j][k] for k in range(j))
+            low[i][j] = (blocks[:, i, j] - dot) / low[j][j]
+    y = [None] * o
+    for i in range(o):
+        y[i] = (b_blocks[:, i] - sum(low[i][k] * y[k] for k in range(i))) / low[i][i]
+    x = [None] * o
+    for i in reversed(range(o)):
+        x[i] = (y[i] - sum(low[k][i] * x[k] for k in range(i + 1, o))) / low[i][i]
+    return jnp.stack(x, axis=-1)

@@ -29,6 +29,12 @@ of ``block_size`` consecutive entries inside each parameter array, flattened row
 Per-sample quantities assume that ``Q_i`` depends on sample ``i`` only (no batch statistics in
 the critic), which the definitions of ``g_i`` and ``h_i`` need anyway.
 
+With ``q_taps`` (a critic made of dense layers) the per-sample rows are never formed: ``g_i``
+of a layer is ``vec(a_i ⊗ d_i)`` (input ⊗ back-propagated signal), so the diagonal of ``GᵀG``
+is ``(a²)ᵀ(d²)``, ``GGᵀ = Σ_layers (aaᵀ)∘(ddᵀ)``, and ``Gv``/``Gᵀr`` are two small matmuls
+per layer; ``Hᵀr`` is one actor VJP of ``r_i ∂Q_i/∂a_i``. The generic path (vmapped
+per-sample gradients) is the reference it is tested against.
+
 No ``|w| x |w|`` matrix is formed except by ``"exact"`` (when ``R >= |w|`` or for the Hessian)
 and by ``"block"`` on the Hessian.
 """
@@ -43,7 +49,12 @@ import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
-from stackrl.core.solvers import block_diagonal_solve, conjugate_gradient, dense_solve
+from stackrl.core.solvers import (
+    block_diagonal_solve,
+    conjugate_gradient,
+    dense_solve,
+    spd_block_solve,
+)
 
 CURVATURES = ("none", "hessian", "gauss-newton")
 SOLVERS = ("exact", "block", "cg")
@@ -114,15 +125,95 @@ def _padding_identity(n: int, o: int, dtype) -> jax.Array:
 
 
 def _solve_leaf_blocks(
-    blocks: jax.Array, b_leaf: jax.Array, n: int, o: int, damping: float
+    blocks: jax.Array, b_leaf: jax.Array, n: int, o: int, damping: float, spd: bool
 ) -> jax.Array:
     """Solve one array's ``(nb, o, o)`` blocks (+ damping) against its part of ``b``; the
-    padded tail of the last block gets an identity so it solves to 0."""
+    padded tail of the last block gets an identity so it solves to 0. ``spd``: the blocks are
+    Gauss-Newton (positive semi-definite) and may use the Cholesky solve."""
     nb, pad = _pad_blocks(n, o)
     dtype = b_leaf.dtype
     blocks = blocks + damping * jnp.eye(o, dtype=dtype) + _padding_identity(n, o, dtype)
-    x = block_diagonal_solve(blocks, jnp.pad(b_leaf, (0, pad)).reshape(nb, o))
+    solve = spd_block_solve if spd else block_diagonal_solve
+    x = solve(blocks, jnp.pad(b_leaf, (0, pad)).reshape(nb, o))
     return x.reshape(-1)[:n]
+
+
+class LeafFactor(NamedTuple):
+    """Per-sample gradients of one parameter array as outer products.
+
+    Row ``i`` of the array's per-sample gradients ``g_i`` (flattened row-major) is
+    ``vec(a_i ⊗ d_i)``: for a dense layer ``z = x W + b``, ``a_i`` is the layer's input and
+    ``d_i = ∂Q_i/∂z_i`` the back-propagated signal (``W``); ``a_i = 1`` for the bias. Any array
+    whose per-sample gradient is an outer product fits.
+    """
+
+    a: jax.Array  # (B, m)
+    d: jax.Array  # (B, n); the array has m * n entries
+
+    def rows(self) -> jax.Array:
+        return (self.a[:, :, None] * self.d[:, None, :]).reshape(self.a.shape[0], -1)
+
+    def times(self, v: jax.Array) -> jax.Array:
+        """``(g_i · v)_i`` for ``v`` the array's entries, ``(B,)``."""
+        v = v.reshape(self.a.shape[1], self.d.shape[1])
+        return jnp.sum((self.a @ v) * self.d, axis=1)
+
+    def t_times(self, r: jax.Array) -> jax.Array:
+        """``Σ_i r_i g_i``, flat."""
+        return (self.a.T @ (r[:, None] * self.d)).reshape(-1)
+
+    def gram(self) -> jax.Array:
+        """``(g_i · g_j)_ij = (a_i · a_j)(d_i · d_j)``, ``(B, B)``."""
+        return (self.a @ self.a.T) * (self.d @ self.d.T)
+
+    def diag(self) -> jax.Array:
+        """``Σ_i g_i²``, flat: ``(a²)ᵀ(d²)``."""
+        return ((self.a * self.a).T @ (self.d * self.d)).reshape(-1)
+
+    def blocks(self, o: int) -> jax.Array:
+        """``Σ_i`` of the ``(o, o)`` diagonal blocks of ``g_i g_iᵀ``, ``(nb, o, o)``."""
+        n = self.d.shape[1]
+        if n % o:  # blocks cross rows of the array: form this array's rows
+            return _row_blocks(self.rows(), o)
+        dr = self.d.reshape(-1, n // o, o)
+        outer = (dr[:, :, :, None] * dr[:, :, None, :]).reshape(dr.shape[0], -1)
+        return ((self.a * self.a).T @ outer).reshape(-1, o, o)  # one matmul
+
+
+class _LeafRows(NamedTuple):
+    """Per-sample gradient rows of one array, ``(R, n)``; the generic counterpart of
+    :class:`LeafFactor`."""
+
+    g: jax.Array
+
+    def diag(self) -> jax.Array:
+        return jnp.sum(self.g * self.g, axis=0)
+
+    def blocks(self, o: int) -> jax.Array:
+        return _row_blocks(self.g, o)
+
+
+def _row_blocks(g: jax.Array, o: int) -> jax.Array:
+    nb, pad = _pad_blocks(g.shape[1], o)
+    gp = jnp.pad(g, ((0, 0), (0, pad))).reshape(g.shape[0], nb, o)
+    return jnp.einsum("rbi,rbj->bij", gp, gp)
+
+
+def _block_solve_leaves(leaves, scale, damping, b, block_size, layout) -> jax.Array:
+    """Solve ``(blockdiag(s·GᵀG) + λI) x = b``, ``G`` given per array (rows or factors)."""
+    out = []
+    for leaf, (offset, n) in zip(leaves, layout, strict=True):
+        b_leaf = b[offset : offset + n]
+        o = min(block_size, n)
+        if o == 1:
+            out.append(b_leaf / (scale * leaf.diag() + damping))
+        else:
+            out.append(_solve_leaf_blocks(scale * leaf.blocks(o), b_leaf, n, o, damping, True))
+    return jnp.concatenate(out)
+
+
+def _split_rows(rows: jax.Array, layout) -> list[_LeafRows]:
+    return [_LeafRows(rows[:, offset : offset + n]) for offset, n in layout]
 
 
 def block_solve_from_rows(
@@ -134,19 +225,40 @@ def block_solve_from_rows(
     layout: list[tuple[int, int]],
 ) -> jax.Array:
     """Solve ``(blockdiag(s·GᵀG) + λI) x = b`` with ``G = rows`` of shape ``(R, |w|)``."""
-    out = []
-    for offset, n in layout:
-        g = rows[:, offset : offset + n]
-        b_leaf = b[offset : offset + n]
-        o = min(block_size, n)
-        if o == 1:
-            out.append(b_leaf / (scale * jnp.sum(g * g, axis=0) + damping))
-            continue
-        nb, pad = _pad_blocks(n, o)
-        gp = jnp.pad(g, ((0, 0), (0, pad))).reshape(g.shape[0], nb, o)
-        blocks = scale * jnp.einsum("rbi,rbj->bij", gp, gp)
-        out.append(_solve_leaf_blocks(blocks, b_leaf, n, o, damping))
-    return jnp.concatenate(out)
+    return _block_solve_leaves(_split_rows(rows, layout), scale, damping, b, block_size, layout)
+
+
+class Taps(NamedTuple):
+    """What one pass through the critic at ``(s_i, π_θ(s_i))`` gives besides ``Q``."""
+
+    q: jax.Array  # (B,)
+    dq_da: jax.Array  # (B, act_dim): ∂Q_i/∂a_i
+    factors: PyTree  # like w, each leaf a LeafFactor
+
+
+TapsFn = Callable[[PyTree, jax.Array, jax.Array], Taps]
+
+
+def mlp_taps(layers, x: jax.Array, activation=jax.nn.relu):
+    """One forward and one backward pass through an MLP ``x -> out[:, 0]``.
+
+    ``layers`` is ``[(kernel, bias), ...]`` with ``z = h @ kernel + bias`` and ``activation``
+    between layers (the last layer is linear). Returns ``(out (B,), ∂out_i/∂x_i (B, in),
+    inputs, deltas)`` with ``inputs[l]`` the input of layer ``l`` and ``deltas[l] =
+    ∂out_i/∂z_l``, per sample (samples do not interact).
+    """
+
+    def forward(eps, x_in):
+        h, inputs = x_in, []
+        for i, (kernel, bias) in enumerate(layers):
+            inputs.append(h)
+            z = h @ kernel + bias + eps[i]
+            h = activation(z) if i < len(layers) - 1 else z
+        return jnp.sum(h[:, 0]), (h[:, 0], inputs)
+
+    eps = [jnp.zeros((x.shape[0], kernel.shape[1]), x.dtype) for kernel, _ in layers]
+    (deltas, dx), (out, inputs) = jax.grad(forward, argnums=(0, 1), has_aux=True)(eps, x)
+    return out, dx, inputs, deltas
 
 
 def block_solve_from_matrix(
@@ -165,8 +277,91 @@ def block_solve_from_matrix(
         nb, pad = _pad_blocks(n, o)
         mp = jnp.pad(m, ((0, pad), (0, pad))).reshape(nb, o, nb, o)
         idx = jnp.arange(nb)
-        out.append(_solve_leaf_blocks(mp[idx, :, idx, :], b_leaf, n, o, damping))
+        out.append(_solve_leaf_blocks(mp[idx, :, idx, :], b_leaf, n, o, damping, False))
     return jnp.concatenate(out)
+
+
+def _solve_gauss_newton(ops: _RowOps, grad_w_j, solver, block_size, cg_iters, damping, layout):
+    """``s·Hᵀ G (s·GᵀG + λI)^-1 ∇wJ`` (or its block / CG approximation) and the CG residual."""
+    scale = ops.scale
+    if solver == "exact" and ops.n_rows < grad_w_j.shape[0]:
+        # K1 (λI + sGᵀG)^-1 Gᵀu = s Hᵀ (GGᵀ) (λI + sGGᵀ)^-1 u: an R x R system.
+        gram = ops.gram()
+        eye = jnp.eye(ops.n_rows, dtype=grad_w_j.dtype)
+        z = dense_solve(damping * eye + scale * gram, ops.u)
+        return scale * ops.ht_times(gram @ z), jnp.array(jnp.nan, grad_w_j.dtype)
+    residual = jnp.array(jnp.nan, grad_w_j.dtype)
+    if solver == "exact":
+        rows = ops.rows()
+        eye = jnp.eye(grad_w_j.shape[0], dtype=grad_w_j.dtype)
+        x = dense_solve(scale * rows.T @ rows + damping * eye, grad_w_j)
+    elif solver == "block":
+        x = _block_solve_leaves(ops.leaves(), scale, damping, grad_w_j, block_size, layout)
+    else:
+        x, residual = conjugate_gradient(
+            lambda v: scale * ops.gt_times(ops.g_times(v)) + damping * v, grad_w_j, cg_iters
+        )
+    return scale * ops.ht_times(ops.g_times(x)), residual
+
+
+class _RowOps(NamedTuple):
+    """Gauss-Newton rows ``G`` (R x |w|) and ``H`` (R x |θ|) as operators (module docstring)."""
+
+    scale: float
+    u: jax.Array  # (R,): ∇wJ = Gᵀu
+    n_rows: int
+    g_times: Callable  # v (|w|,) -> G v (R,)
+    gt_times: Callable  # r (R,) -> Gᵀ r (|w|,)
+    ht_times: Callable  # r (R,) -> Hᵀ r (|θ|,)
+    rows: Callable  # () -> G, dense
+    gram: Callable  # () -> G Gᵀ
+    leaves: Callable  # () -> per-array rows or factors, in leaf order
+
+
+def _factored_gauss_newton(
+    q_taps, pi_fn, theta, w, obs, solver, block_size, cg_iters, damping, sign
+):
+    """Per-sample Gauss-Newton from one pass through actor and critic: ``g_i`` as per-layer
+    outer products (:class:`LeafFactor`), ``Hᵀr`` as one actor VJP of ``r_i ∂Q_i/∂a_i``.
+    Never forms the ``B x |w|`` per-sample gradients unless ``solver="exact"`` with
+    ``B >= |w|`` (or for a block that crosses rows of an array)."""
+    theta_flat, unravel_theta = ravel_pytree(theta)
+    batch = obs.shape[0]
+    act, pi_vjp = jax.vjp(lambda th: pi_fn(unravel_theta(th), obs), theta_flat)
+    taps = q_taps(w, obs, act)
+    leaves = jax.tree_util.tree_leaves(taps.factors, is_leaf=lambda x: isinstance(x, LeafFactor))
+    layout = leaf_layout(w)
+    if len(leaves) != len(layout) or not all(isinstance(f, LeafFactor) for f in leaves):
+        raise ValueError("q_taps must return one LeafFactor per parameter array of w")
+
+    def ht_times(r):
+        return pi_vjp((r[:, None] * taps.dq_da).astype(act.dtype))[0]
+
+    def g_times(v):
+        return sum(f.times(v[o : o + n]) for f, (o, n) in zip(leaves, layout, strict=True))
+
+    def gt_times(r):
+        return jnp.concatenate([f.t_times(r) for f in leaves])
+
+    u = jnp.full((batch,), 1.0 / batch, theta_flat.dtype)
+    ops = _RowOps(
+        scale=2.0 / batch,
+        u=u,
+        n_rows=batch,
+        g_times=g_times,
+        gt_times=gt_times,
+        ht_times=ht_times,
+        rows=lambda: jnp.concatenate([f.rows() for f in leaves], axis=1),
+        gram=lambda: sum(f.gram() for f in leaves),
+        leaves=lambda: leaves,
+    )
+    grad_theta_j = ht_times(u)
+    grad_w_j = gt_times(u)
+    correction, residual = _solve_gauss_newton(
+        ops, grad_w_j, solver, block_size, cg_iters, damping, layout
+    )
+    direction = grad_theta_j + sign * correction
+    return unravel_theta(direction), DirectionInfo(unravel_theta(grad_theta_j), residual)
 
 
 def actor_direction_and_info(
@@ -184,9 +379,14 @@ def actor_direction_and_info(
     damping: float = 1e-5,
     estimator: str = "per-sample",
     sign: float = -1.0,
+    q_taps: TapsFn | None = None,
 ) -> tuple[PyTree, DirectionInfo]:
     """:func:`actor_direction` plus :class:`DirectionInfo` (``∇θJ`` and the CG residual)."""
     validate_direction_options(curvature, solver, block_size, cg_iters, damping, estimator, sign)
+    if q_taps is not None and curvature == "gauss-newton" and estimator == "per-sample":
+        return _factored_gauss_newton(
+            q_taps, pi_fn, theta, w, obs, solver, block_size, cg_iters, damping, sign
+        )
 
     theta_flat, unravel_theta = ravel_pytree(theta)
     w_flat, unravel_w = ravel_pytree(w)
@@ -232,17 +432,9 @@ def actor_direction_and_info(
         correction = k1_times(x)
     else:  # gauss-newton
         if estimator == "per-sample":
-            scale = 2.0 / batch
-            u = jnp.full((batch,), 1.0 / batch, dtype)
             _, g_times = jax.linearize(lambda wf: q_values(theta_flat, wf), w_flat)
             _, gt_times_fn = jax.vjp(lambda wf: q_values(theta_flat, wf), w_flat)
             _, ht_times_fn = jax.vjp(lambda th: q_values(th, w_flat), theta_flat)
-
-            def gt_times(r):
-                return gt_times_fn(r)[0]
-
-            def ht_times(r):
-                return ht_times_fn(r)[0]
 
             def q_single(wf, o):
                 """``Q_w(s, π_θ(s))`` of one sample (a batch of one through the batched fns)."""
@@ -254,45 +446,32 @@ def actor_direction_and_info(
                 # (jacrev of the batched Q would take B backward passes over the batch).
                 return jax.vmap(jax.grad(q_single), in_axes=(None, 0))(w_flat, obs)
 
-            n_rows = batch
+            ops = _RowOps(
+                scale=2.0 / batch,
+                u=jnp.full((batch,), 1.0 / batch, dtype),
+                n_rows=batch,
+                g_times=g_times,
+                gt_times=lambda r: gt_times_fn(r)[0],
+                ht_times=lambda r: ht_times_fn(r)[0],
+                rows=g_rows,
+                gram=lambda: (lambda g: g @ g.T)(g_rows()),
+                leaves=lambda: _split_rows(g_rows(), leaf_layout(w)),
+            )
         else:  # batch-mean: the single row ∇wJ / ∇θJ
-            scale = 2.0
-            u = jnp.ones((1,), dtype)
-
-            def g_times(v):
-                return jnp.vdot(grad_w_j, v)[None]
-
-            def gt_times(r):
-                return r[0] * grad_w_j
-
-            def ht_times(r):
-                return r[0] * grad_theta_j
-
-            def g_rows():
-                return grad_w_j[None, :]
-
-            n_rows = 1
-
-        if solver == "exact" and n_rows < n_w:
-            # K1 (λI + sGᵀG)^-1 Gᵀu = s Hᵀ (GGᵀ) (λI + sGGᵀ)^-1 u: an R x R system.
-            rows = g_rows()
-            gram = rows @ rows.T
-            z = dense_solve(damping * jnp.eye(n_rows, dtype=dtype) + scale * gram, u)
-            correction = scale * ht_times(gram @ z)
-        else:
-            if solver == "exact":
-                rows = g_rows()
-                k2 = scale * rows.T @ rows + damping * jnp.eye(n_w, dtype=dtype)
-                x = dense_solve(k2, grad_w_j)
-            elif solver == "block":
-                x = block_solve_from_rows(
-                    g_rows(), scale, damping, grad_w_j, block_size, leaf_layout(w)
-                )
-            else:
-                x, cg_residual = conjugate_gradient(
-                    lambda v: scale * gt_times(g_times(v)) + damping * v, grad_w_j, cg_iters
-                )
-            correction = scale * ht_times(g_times(x))
+            ops = _RowOps(
+                scale=2.0,
+                u=jnp.ones((1,), dtype),
+                n_rows=1,
+                g_times=lambda v: jnp.vdot(grad_w_j, v)[None],
+                gt_times=lambda r: r[0] * grad_w_j,
+                ht_times=lambda r: r[0] * grad_theta_j,
+                rows=lambda: grad_w_j[None, :],
+                gram=lambda: jnp.vdot(grad_w_j, grad_w_j).reshape(1, 1),
+                leaves=lambda: _split_rows(grad_w_j[None, :], leaf_layout(w)),
+            )
+        correction, cg_residual = _solve_gauss_newton(
+            ops, grad_w_j, solver, block_size, cg_iters, damping, leaf_layout(w)
+        )
 
     direction = grad_theta_j + sign * correction
     return unravel_theta(direction), DirectionInfo(unravel_theta(grad_theta_j), cg_residual)
@@ -313,6 +492,7 @@ def actor_direction(
     damping: float = 1e-5,
     estimator: str = "per-sample",
     sign: float = -1.0,
+    q_taps: TapsFn | None = None,
 ) -> PyTree:
     """The actor's ascent direction ``D = ∇θJ + sign · K1 (K2 + damping·I)^-1 ∇wJ``.
 
@@ -331,6 +511,11 @@ def actor_direction(
         estimator: ``"per-sample"`` (Prop. 1) or ``"batch-mean"`` (App. I listing;
             Gauss-Newton only).
         sign: ``-1`` as Eq. 7 writes it, ``+1`` as the listing computes it.
+        q_taps: optional ``q_taps(w, obs, act) -> Taps``: the critic with its per-sample
+            gradients as per-layer outer products (:func:`mlp_taps`,
+            :func:`stackrl.core.networks.critic_taps`). Used by the per-sample Gauss-Newton
+            modes, which then never vmap per-sample gradients; the same direction up to
+            rounding. Ignored otherwise.
 
     Returns:
         A pytree shaped like ``theta``. Feed ``-D`` to a minimizing optimizer.
@@ -352,5 +537,6 @@ def actor_direction(
         damping=damping,
         estimator=estimator,
         sign=sign,
+        q_taps=q_taps,
     )
     return direction
