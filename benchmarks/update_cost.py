@@ -7,7 +7,8 @@ A gradient step is what one update of the loop costs: the critic update(s), the 
 (every `policy_delay` steps, averaged in), and the target updates, inside one jitted burst of
 `--burst` steps, HalfCheetah-v5 dimensions (17-dim observations, 6-dim actions). The median
 over repeats is printed, with the ratio to the baseline measured in the same run (`td3`
-at the same size and batch; for `--targets`, the baseline each target names).
+at the same size and batch; for `--targets`, the baseline each target names, timed in
+alternation with it, and the ratio is the median of the per-round ratios).
 
 An algorithm may carry overrides: `fstd3+block_size=4`, `sddpg+batch_size=256`.
 """
@@ -47,8 +48,9 @@ def parse_spec(spec: str) -> tuple[str, dict]:
     return algo, overrides
 
 
-def time_spec(spec: str, size: str, burst: int, repeats: int, batch_size=None, hidden=None):
-    """Median µs per gradient step of ``spec`` (None where a dense Hessian is too big)."""
+def prepare(spec: str, size: str, burst: int, batch_size=None, hidden=None):
+    """A compiled ``run()`` doing one burst of ``spec`` (None where a dense Hessian is too
+    big), and the critic's parameter count."""
     algo, overrides = parse_spec(spec)
     if batch_size is not None:
         overrides.setdefault("batch_size", batch_size)
@@ -56,8 +58,8 @@ def time_spec(spec: str, size: str, burst: int, repeats: int, batch_size=None, h
         overrides.update(actor_hidden=hidden, critic_hidden=hidden)
     cfg = resolve(algo, size, **overrides)
     learner = Learner(cfg, OBS_DIM, -np.ones(ACT_DIM), np.ones(ACT_DIM))
-    state = learner.init(jax.random.PRNGKey(0))
-    n_w = n_params(state.critic) // learner.n_critics
+    box = [learner.init(jax.random.PRNGKey(0))]
+    n_w = n_params(box[0].critic) // learner.n_critics
     if forms_dense_hessian(cfg) and n_w > DENSE_HESSIAN_LIMIT:
         return None, n_w
     rng = np.random.default_rng(0)
@@ -69,15 +71,39 @@ def time_spec(spec: str, size: str, burst: int, repeats: int, batch_size=None, h
         rng.normal(size=(*shape, OBS_DIM)).astype(np.float32),
         np.zeros(shape, np.float32),
     )
-    state, m = learner.burst(state, batches)  # compile
-    jax.block_until_ready(m)
-    times = []
-    for _ in range(repeats):
+
+    def run() -> float:
+        """µs per gradient step of one burst."""
         t0 = time.perf_counter()
-        state, m = learner.burst(state, batches)
+        box[0], m = learner.burst(box[0], batches)
         jax.block_until_ready(m)
-        times.append((time.perf_counter() - t0) / burst * 1e6)
-    return statistics.median(times), n_w
+        return (time.perf_counter() - t0) / burst * 1e6
+
+    run()  # compile
+    return run, n_w
+
+
+def time_spec(spec: str, size: str, burst: int, repeats: int, batch_size=None, hidden=None):
+    """Median µs per gradient step of ``spec`` (None where a dense Hessian is too big)."""
+    run, n_w = prepare(spec, size, burst, batch_size, hidden)
+    if run is None:
+        return None, n_w
+    return statistics.median(run() for _ in range(repeats)), n_w
+
+
+def time_pair(spec, base_spec, size, burst, repeats, batch_size):
+    """Interleaved: each round times the baseline then ``spec``; returns the medians of both
+    and the median of the per-round ratios (robust to a machine that slows down for a while)."""
+    run, _ = prepare(spec, size, burst, batch_size)
+    if run is None:
+        return None, None, None
+    run_base, _ = prepare(base_spec, size, burst, batch_size)
+    pairs = [(run_base(), run()) for _ in range(repeats)]
+    return (
+        statistics.median(p[1] for p in pairs),
+        statistics.median(p[0] for p in pairs),
+        statistics.median(p[1] / p[0] for p in pairs),
+    )
 
 
 # (label, size, batch, spec, baseline spec, allowed ratio or None to just report)
@@ -98,29 +124,21 @@ TARGETS = [
 
 
 def run_targets(burst: int, repeats: int) -> None:
-    cache: dict[tuple, float | None] = {}
-
-    def cost(size, batch, spec):
-        key = (size, batch, spec)
-        if key not in cache:
-            cache[key] = time_spec(spec, size, burst, repeats, batch)[0]
-        return cache[key]
-
     print(
         f"{'target':<26} {'size':<9} {'B':>4} {'us/step':>9} {'baseline':>9} {'ratio':>7} "
         f"{'allowed':>8}  verdict"
     )
     for label, size, batch, spec, base_spec, allowed in TARGETS:
-        base, us = cost(size, batch, base_spec), cost(size, batch, spec)
+        us, base, ratio = time_pair(spec, base_spec, size, burst, repeats, batch)
         if us is None:
             print(f"{label:<26} {size:<9} {batch:>4} {'infeasible (dense Hessian)':>28}")
             continue
-        ratio = us / base
         verdict = "report" if allowed is None else ("met" if ratio <= allowed else "NOT met")
         allowed_s = "-" if allowed is None else f"{allowed:.1f}"
         print(
             f"{label:<26} {size:<9} {batch:>4} {us:>9.1f} {base:>9.1f} {ratio:>7.2f} "
-            f"{allowed_s:>8}  {verdict}"
+            f"{allowed_s:>8}  {verdict}",
+            flush=True,
         )
 
 

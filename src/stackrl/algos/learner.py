@@ -151,7 +151,7 @@ class Learner:
         updates, actor_opt = self.actor_tx.update(neg, state.actor_opt, state.actor)
         actor = optax.apply_updates(state.actor, updates)
 
-        q_pi = self.q(w, obs, self.pi(state.actor, obs))
+        q_pi = info.q
         d = jnp.concatenate([x.ravel() for x in jax.tree_util.tree_leaves(direction)])
         g = jnp.concatenate([x.ravel() for x in jax.tree_util.tree_leaves(info.grad_theta_j)])
         d_norm, g_norm = jnp.linalg.norm(d), jnp.linalg.norm(g)

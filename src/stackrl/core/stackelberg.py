@@ -70,6 +70,7 @@ class DirectionInfo(NamedTuple):
 
     grad_theta_j: PyTree  # ∇θJ, shaped like θ
     cg_residual: jax.Array  # relative residual of the last CG iterate; NaN without CG
+    q: jax.Array  # (B,): Q_w(s_i, π_θ(s_i)), the values J averages
 
 
 def validate_direction_options(
@@ -361,7 +362,8 @@ def _factored_gauss_newton(
         ops, grad_w_j, solver, block_size, cg_iters, damping, layout
     )
     direction = grad_theta_j + sign * correction
-    return unravel_theta(direction), DirectionInfo(unravel_theta(grad_theta_j), residual)
+    info = DirectionInfo(unravel_theta(grad_theta_j), residual, taps.q)
+    return unravel_theta(direction), info
 
 
 def actor_direction_and_info(
@@ -400,13 +402,17 @@ def actor_direction_and_info(
         return q_fn(unravel_w(wf), obs, pi_fn(th, obs))
 
     def objective_j(th_flat, wf):
-        return jnp.mean(q_values(th_flat, wf))
+        q = q_values(th_flat, wf)
+        return jnp.mean(q), q
 
     nan = jnp.array(jnp.nan, dtype)
     if curvature == "none":  # DPG: ∇θJ only, no critic-parameter gradient needed
-        grad_theta_j = jax.grad(objective_j)(theta_flat, w_flat)
-        return unravel_theta(grad_theta_j), DirectionInfo(unravel_theta(grad_theta_j), nan)
-    grad_theta_j, grad_w_j = jax.grad(objective_j, argnums=(0, 1))(theta_flat, w_flat)
+        grad_theta_j, q = jax.grad(objective_j, has_aux=True)(theta_flat, w_flat)
+        info = DirectionInfo(unravel_theta(grad_theta_j), nan, q)
+        return unravel_theta(grad_theta_j), info
+    (grad_theta_j, grad_w_j), q = jax.grad(objective_j, argnums=(0, 1), has_aux=True)(
+        theta_flat, w_flat
+    )
 
     cg_residual = nan
     if curvature == "hessian":
@@ -474,7 +480,8 @@ def actor_direction_and_info(
         )
 
     direction = grad_theta_j + sign * correction
-    return unravel_theta(direction), DirectionInfo(unravel_theta(grad_theta_j), cg_residual)
+    info = DirectionInfo(unravel_theta(grad_theta_j), cg_residual, q)
+    return unravel_theta(direction), info
 
 
 def actor_direction(
