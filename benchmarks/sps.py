@@ -39,6 +39,7 @@ def learner_sps(algo: str, env_id: str, preset: str, steps: int) -> float:
         start_steps=1000,
         update_after=1000,
         eval_every=10**9,
+        eval_episodes=1,  # learn() evaluates once at its end: one episode, ~1-2% of the time
         log_every=10**9,
         progress=False,
         tensorboard=False,
