@@ -19,7 +19,9 @@ commands:
   train      train an agent (stackrl train --help lists every config field)
   evaluate   evaluate a trained run: stackrl evaluate DIR [--episodes N] [--json] [--video F.mp4]
   list       list algorithms and hyper-parameter presets
-  plot       plot one run: stackrl plot RUN_DIR [--out DIR]
+  plot       plot one run or a sweep: stackrl plot RUN_DIR|SWEEP_DIR [--out DIR]
+  table      Markdown tables (final/best return, IQM) of a sweep: stackrl table SWEEP_DIR
+  time       seconds per episode of each algorithm: stackrl time --algos A,B --envs X
   sweep      one run per (algo, env, seed), local processes or Ray: stackrl sweep --help
   toy        toy examples of Sec. 6.1: stackrl toy --example {1,2} --method {ddpg,sddpg,fsddpg,all}
   toy-rate   Theorem 1 constants at a toy's optimum: stackrl toy-rate --example {1,2}
@@ -127,20 +129,70 @@ def cmd_list(args: list[str]) -> int:
 
 def cmd_plot(args: list[str]) -> int:
     parser = argparse.ArgumentParser(
-        prog="stackrl plot", description="PNGs of one run: returns, losses, diagnostics."
+        prog="stackrl plot",
+        description="PNGs of one run (returns, losses, diagnostics), or PNG+SVG learning "
+        "curves (mean and 95%% bootstrap interval over seeds) and diagnostics per environment "
+        "of a sweep folder DIR/ENV/ALGO/seed-S.",
     )
-    parser.add_argument("run", help="a run directory (holding progress.csv)")
-    parser.add_argument("--out", default=None, help="output folder (default: RUN/plots)")
+    parser.add_argument("run", help="a run directory (holding progress.csv) or a sweep folder")
+    parser.add_argument(
+        "--out", default=None, help="output folder (default: RUN/plots or SWEEP/plots)"
+    )
     ns = parser.parse_args(args)
     from pathlib import Path
 
-    from stackrl.experiments.plots import plot_run
+    run = Path(ns.run)
+    out = None if ns.out is None else Path(ns.out)
+    if (run / "progress.csv").exists():
+        from stackrl.experiments.plots import plot_run
 
-    if not (Path(ns.run) / "progress.csv").exists():
-        raise UsageError(f"{ns.run}: no progress.csv there; give a run directory")
-    for path in plot_run(Path(ns.run), None if ns.out is None else Path(ns.out)):
+        paths = plot_run(run, out)
+    elif run.is_dir():
+        from stackrl.experiments.report import plot_sweep
+
+        paths = plot_sweep(run, out if out is not None else run / "plots")
+    else:
+        raise UsageError(f"{ns.run}: not a run directory or a sweep folder")
+    for path in paths:
         print(path)
     return 0
+
+
+def cmd_table(args: list[str]) -> int:
+    from stackrl.experiments.report import __doc__ as doc
+
+    parser = argparse.ArgumentParser(
+        prog="stackrl table",
+        description=doc.split("\n\n")[0],
+        epilog=doc.split("\n\n", 2)[2],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("sweep", help="a sweep folder DIR/ENV/ALGO/seed-S")
+    parser.add_argument("--steps", type=int, default=None, help="budget a run must reach")
+    parser.add_argument("--baseline", default="td3", help="normalizer of the IQM")
+    parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
+    parser.add_argument("--out", default=None, help="also write the Markdown to this file")
+    ns = parser.parse_args(args)
+    if ns.steps is not None and ns.steps < 1:
+        raise UsageError(f"--steps={ns.steps}: must be an integer >= 1")
+    if ns.reps < 10:
+        raise UsageError(f"--reps={ns.reps}: must be an integer >= 10")
+    from pathlib import Path
+
+    from stackrl.experiments.report import table_sweep
+    from stackrl.train.files import atomic_write_bytes
+
+    text = table_sweep(Path(ns.sweep), ns.steps, ns.reps, ns.baseline)
+    if ns.out is not None:
+        atomic_write_bytes(Path(ns.out), text.encode())
+    print(text, end="")
+    return 0
+
+
+def cmd_time(args: list[str]) -> int:
+    from stackrl.experiments.timing import cmd_time as run
+
+    return run(args)
 
 
 def cmd_sweep(args: list[str]) -> int:
@@ -166,6 +218,8 @@ COMMANDS: dict[str, Callable[[list[str]], int]] = {
     "evaluate": cmd_evaluate,
     "list": cmd_list,
     "plot": cmd_plot,
+    "table": cmd_table,
+    "time": cmd_time,
     "sweep": cmd_sweep,
     "toy": cmd_toy,
     "toy-rate": cmd_toy_rate,

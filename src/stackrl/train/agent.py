@@ -288,8 +288,11 @@ class Agent:
             self._wandb.log({tag: value}, step=self.step)
 
     # -- training -----------------------------------------------------------------------
-    def learn(self, steps: int | None = None) -> Agent:
-        """Train for ``steps`` more environment steps (default: up to ``cfg.steps`` in all)."""
+    def learn(self, steps: int | None = None, *, evaluate_at_end: bool = True) -> Agent:
+        """Train for ``steps`` more environment steps (default: up to ``cfg.steps`` in all).
+
+        Evaluates every ``cfg.eval_every`` steps and, with ``evaluate_at_end``, when the call
+        ends (timing benchmarks turn that off)."""
         cfg = self.cfg
         target = self.step + steps if steps is not None else cfg.steps
         if target <= self.step:
@@ -336,7 +339,8 @@ class Agent:
                     self._log_diagnostics()
                 if bar is not None and self.step % 100 == 0:
                     bar.update(self.step - bar.n)
-                if self.step % cfg.eval_every == 0 or self.step == target:
+                at_end = evaluate_at_end and self.step == target
+                if self.step % cfg.eval_every == 0 or at_end:
                     elapsed = time.perf_counter() - start_wall
                     self.wall_time = wall_offset + elapsed
                     sps = (self.step - start_step) / max(elapsed, 1e-9)

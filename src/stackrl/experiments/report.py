@@ -1,0 +1,350 @@
+"""Plots and tables of a sweep folder laid out as DIR/ENV/ALGO/seed-S (``stackrl sweep``).
+
+    stackrl plot results/mujoco --out results/mujoco/plots
+    stackrl table results/mujoco [--steps 300000] [--out results/mujoco/tables.md]
+
+A run counts once its progress.csv reached the budget (``--steps``; default: the largest last
+step of any run of that environment); shorter runs are listed as incomplete and left out of
+the tables, and drawn up to where they got in the plots.
+
+Scores: *final* is a run's last evaluation return, *best* its largest evaluation return; each
+evaluation is the mean over the run's evaluation episodes. The aggregate IQM (rliable,
+stratified bootstrap) uses scores normalized per environment by TD3:
+``(R - R_random) / (R_TD3 - R_random)`` with ``R_TD3`` TD3's mean final return and
+``R_random`` a uniform-random policy's mean return over 10 episodes (DIR/random_returns.csv,
+written by :func:`random_returns` when missing), so 0 is random and 1 is TD3.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from stackrl.algos.config import ALGOS, ConfigError
+from stackrl.experiments.plots import save_figure
+from stackrl.train.files import atomic_write_bytes, read_csv
+
+RANDOM_FILE = "random_returns.csv"
+
+
+@dataclass
+class Run:
+    env: str
+    algo: str
+    seed: int
+    progress: list[dict[str, float]]
+    diagnostics: list[dict[str, float]]
+
+    @property
+    def last_step(self) -> int:
+        return int(self.progress[-1]["step"]) if self.progress else 0
+
+    def returns(self) -> tuple[np.ndarray, np.ndarray]:
+        steps = np.array([r["step"] for r in self.progress])
+        return steps, np.array([r["eval_return_mean"] for r in self.progress])
+
+
+def load_sweep(root: Path) -> dict[str, dict[str, list[Run]]]:
+    """``{env: {algo: [Run, ...]}}`` of every DIR/ENV/ALGO/seed-S with a progress.csv."""
+    root = Path(root)
+    if not root.is_dir():
+        raise ConfigError(f"{root}: not a folder; give a sweep folder (DIR/ENV/ALGO/seed-S)")
+    out: dict[str, dict[str, list[Run]]] = {}
+    for progress in sorted(root.glob("*/*/seed-*/progress.csv")):
+        run_dir = progress.parent
+        match = re.fullmatch(r"seed-(\d+)", run_dir.name)
+        if match is None:
+            continue
+        algo, env = run_dir.parent.name, run_dir.parent.parent.name
+        rows = read_csv(progress)
+        if not rows:
+            continue
+        diag = run_dir / "diagnostics.csv"
+        run = Run(env, algo, int(match.group(1)), rows, read_csv(diag) if diag.exists() else [])
+        out.setdefault(env, {}).setdefault(algo, []).append(run)
+    if not out:
+        raise ConfigError(
+            f"{root}: no runs found (expected DIR/ENV/ALGO/seed-S/progress.csv, as written by "
+            "stackrl sweep)"
+        )
+    for algos in out.values():
+        for runs in algos.values():
+            runs.sort(key=lambda r: r.seed)
+    return out
+
+
+def _algo_order(algos) -> list[str]:
+    known = [a for a in ALGOS if a in algos]
+    return known + sorted(a for a in algos if a not in ALGOS)
+
+
+def bootstrap_ci(values: np.ndarray, reps: int = 2000, seed: int = 0) -> tuple[float, float]:
+    """95% percentile-bootstrap interval of the mean of ``values`` (NaN, NaN if empty)."""
+    values = np.asarray(values, float)
+    if values.size == 0:
+        return math.nan, math.nan
+    if values.size == 1:
+        return float(values[0]), float(values[0])
+    rng = np.random.default_rng(seed)
+    means = rng.choice(values, size=(reps, values.size), replace=True).mean(axis=1)
+    lo, hi = np.percentile(means, [2.5, 97.5])
+    return float(lo), float(hi)
+
+
+def curve(runs: list[Run]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per evaluation step: mean over the seeds that reached it, 95% bootstrap interval, and
+    how many seeds that is."""
+    by_step: dict[float, list[float]] = {}
+    for run in runs:
+        for step, ret in zip(*run.returns(), strict=True):
+            by_step.setdefault(float(step), []).append(float(ret))
+    steps = np.array(sorted(by_step))
+    mean = np.array([np.mean(by_step[s]) for s in steps])
+    ci = np.array([bootstrap_ci(np.array(by_step[s])) for s in steps]).reshape(-1, 2)
+    count = np.array([len(by_step[s]) for s in steps])
+    return steps, mean, ci[:, 0], ci[:, 1], count
+
+
+def plot_sweep(root: Path, out: Path) -> list[Path]:
+    """Per environment: learning curves (mean and 95% bootstrap interval over seeds) and the
+    diagnostics (cos(D, ∇θJ), critic loss), PNG and SVG each; plus one overview PNG/SVG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    data = load_sweep(root)
+    out = Path(out)
+    paths: list[Path] = []
+    envs = sorted(data)
+    cols = min(4, len(envs))
+    rows_n = math.ceil(len(envs) / cols)
+    overview, axes = plt.subplots(
+        rows_n, cols, figsize=(4.3 * cols, 3.4 * rows_n), dpi=110, squeeze=False
+    )
+    colors = {
+        a: f"C{i % 10}" for i, a in enumerate(_algo_order({a for e in data.values() for a in e}))
+    }
+    for k, env in enumerate(envs):
+        fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
+        for target in (ax, axes[k // cols][k % cols]):
+            for algo in _algo_order(data[env]):
+                runs = data[env][algo]
+                steps, mean, lo, hi, count = curve(runs)
+                label = f"{algo} (n={count.max()})"
+                target.plot(steps, mean, color=colors[algo], label=label, lw=1.4)
+                target.fill_between(steps, lo, hi, color=colors[algo], alpha=0.18, lw=0)
+            target.set_title(env)
+            target.set_xlabel("environment steps")
+            target.set_ylabel("evaluation return")
+            target.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        for ext in ("png", "svg"):
+            paths.append(_save(fig, out / f"{env}.{ext}", close=ext == "svg"))
+        paths.extend(_plot_diagnostics(data[env], env, out, colors))
+    for k in range(len(envs), rows_n * cols):
+        axes[k // cols][k % cols].axis("off")
+    axes[0][0].legend(fontsize=7)
+    for ext in ("png", "svg"):
+        paths.append(_save(overview, out / f"all_envs.{ext}", close=ext == "svg"))
+    return paths
+
+
+def _save(fig, path: Path, close: bool) -> Path:
+    if close:
+        return save_figure(fig, path)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    return path
+
+
+def _plot_diagnostics(algos: dict[str, list[Run]], env: str, out: Path, colors) -> list[Path]:
+    import matplotlib.pyplot as plt
+
+    panels = [
+        ("cos_d_dpg", "cos(D, ∇θJ)", False),
+        ("d_norm", "|D| / |∇θJ|", True),
+        ("critic_loss", "critic loss (TD)", True),
+        ("critic_residual", "mean (Q(s, π(s)) - y)²", True),
+    ]
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), dpi=110)
+    for ax, (key, label, log) in zip(axes, panels, strict=True):
+        for algo in _algo_order(algos):
+            series: dict[float, list[float]] = {}
+            for run in algos[algo]:
+                for r in run.diagnostics:
+                    value = r[key] / r["dpg_norm"] if key == "d_norm" else r[key]
+                    if math.isfinite(value):
+                        series.setdefault(r["step"], []).append(value)
+            if not series:
+                continue
+            steps = sorted(series)
+            ax.plot(steps, [np.mean(series[s]) for s in steps], color=colors[algo], label=algo)
+        ax.set_title(label)
+        ax.set_xlabel("environment steps")
+        if log:
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    axes[0].axhline(0.0, color="grey", lw=0.8)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"{env}: diagnostics, mean over seeds")
+    return [
+        _save(fig, out / f"{env}_diagnostics.{ext}", close=ext == "svg") for ext in ("png", "svg")
+    ]
+
+
+def random_returns(envs: list[str], episodes: int = 10) -> dict[str, float]:
+    """Mean return of uniformly random actions over ``episodes`` seeded episodes per env."""
+    from stackrl.train.envs import make_env
+
+    out = {}
+    for env_id in envs:
+        env = make_env(env_id)
+        rng = np.random.default_rng(0)
+        total = []
+        for ep in range(episodes):
+            env.reset(seed=10_000 + ep)
+            ret, done = 0.0, False
+            while not done:
+                action = rng.uniform(env.action_space.low, env.action_space.high)
+                _, r, term, trunc, _ = env.step(action.astype(np.float32))
+                ret += float(r)
+                done = term or trunc
+            total.append(ret)
+        out[env_id] = float(np.mean(total))
+        env.close()
+    return out
+
+
+def load_random_returns(root: Path, envs: list[str], compute: bool = True) -> dict[str, float]:
+    """DIR/random_returns.csv; the missing environments are computed and added to it."""
+    path = Path(root) / RANDOM_FILE
+    known: dict[str, float] = {}
+    if path.exists():
+        with open(path) as f:
+            known = {row["env"]: float(row["random_return"]) for row in csv.DictReader(f)}
+    missing = [e for e in envs if e not in known]
+    if missing and compute:
+        known.update(random_returns(missing))
+        lines = ["env,random_return"] + [f"{e},{known[e]!r}" for e in sorted(known)]
+        atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
+    return known
+
+
+def run_scores(run: Run) -> tuple[float, float]:
+    _, returns = run.returns()
+    return float(returns[-1]), float(returns.max())
+
+
+def table_sweep(
+    root: Path, steps: int | None = None, reps: int = 2000, baseline: str = "td3"
+) -> str:
+    """Markdown: final and best return per (env, algo), mean ± std over complete seeds and the
+    95% bootstrap interval of the mean; then the aggregate IQM normalized by ``baseline``."""
+    data = load_sweep(root)
+    lines: list[str] = []
+    complete: dict[str, dict[str, list[Run]]] = {}
+    incomplete: list[str] = []
+    for env in sorted(data):
+        budget = steps or max(r.last_step for runs in data[env].values() for r in runs)
+        for algo in _algo_order(data[env]):
+            done = [r for r in data[env][algo] if r.last_step >= budget]
+            incomplete += [
+                f"{env}/{algo}/seed-{r.seed} ({r.last_step}/{budget})"
+                for r in data[env][algo]
+                if r.last_step < budget
+            ]
+            if done:
+                complete.setdefault(env, {})[algo] = done
+    if not complete:
+        raise ConfigError(f"{root}: no run reached its budget yet; nothing to tabulate")
+    algos = _algo_order({a for e in complete.values() for a in e})
+    for kind, index in (("Final", 0), ("Best", 1)):
+        lines += [
+            f"### {kind} evaluation return (mean ± std over seeds [95% bootstrap CI], n seeds)",
+            "",
+            "| environment | " + " | ".join(algos) + " |",
+            "|---|" + "---|" * len(algos),
+        ]
+        for env in sorted(complete):
+            cells, means = [], {}
+            for algo in algos:
+                runs = complete[env].get(algo, [])
+                if not runs:
+                    cells.append("–")
+                    continue
+                vals = np.array([run_scores(r)[index] for r in runs])
+                means[algo] = vals.mean()
+                lo, hi = bootstrap_ci(vals)
+                cells.append(
+                    f"{vals.mean():.1f} ± {vals.std():.1f} [{lo:.0f}, {hi:.0f}] n={len(vals)}"
+                )
+            best = max(means, key=means.get) if means else None
+            cells = [
+                f"**{c}**" if algo == best else c for algo, c in zip(algos, cells, strict=True)
+            ]
+            lines.append(f"| {env} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += _iqm_section(root, complete, algos, reps, baseline)
+    if incomplete:
+        lines += ["", "Incomplete runs (left out): " + ", ".join(incomplete)]
+    return "\n".join(lines) + "\n"
+
+
+def _iqm_section(root, complete, algos, reps, baseline) -> list[str]:
+    envs = [e for e in sorted(complete) if baseline in complete[e]]
+    envs = [e for e in envs if all(a in complete[e] for a in algos)]
+    if not envs:
+        return [f"No environment has complete runs of every algorithm and of {baseline}: no IQM."]
+    n = min(len(complete[e][a]) for e in envs for a in algos)
+    rand = load_random_returns(root, envs)
+    scores = {}
+    for algo in algos:
+        cols = []
+        for env in envs:
+            ref = np.mean([run_scores(r)[0] for r in complete[env][baseline]])
+            denom = ref - rand[env]
+            vals = np.array([run_scores(r)[0] for r in complete[env][algo][:n]])
+            cols.append((vals - rand[env]) / (denom if abs(denom) > 1e-9 else 1e-9))
+        scores[algo] = np.stack(cols, axis=1)  # (runs, tasks)
+    point, interval = _iqm(scores, reps)
+    lines = [
+        f"### Aggregate IQM of final return, normalized by {baseline} "
+        f"(0 = random policy, 1 = {baseline}); {len(envs)} environments x {n} seeds, "
+        "stratified bootstrap 95% CI",
+        "",
+        "| algorithm | IQM | 95% CI |",
+        "|---|---|---|",
+    ]
+    for algo in algos:
+        lo, hi = interval[algo]
+        lines.append(f"| {algo} | {point[algo]:.3f} | [{lo:.3f}, {hi:.3f}] |")
+    lines += ["", "Environments in the IQM: " + ", ".join(envs)]
+    return lines
+
+
+def _iqm(scores: dict[str, np.ndarray], reps: int):
+    try:
+        from rliable import library as rly
+        from rliable import metrics
+    except ImportError:
+        raise ConfigError(
+            "stackrl table needs rliable for the aggregate IQM: pip install 'stackrl[report]'"
+        ) from None
+
+    def aggregate(x):
+        return np.array([metrics.aggregate_iqm(x)])
+
+    point, interval = rly.get_interval_estimates(
+        scores, aggregate, reps=reps, random_state=np.random.RandomState(0)
+    )
+    return (
+        {a: float(v[0]) for a, v in point.items()},
+        {a: (float(v[0, 0]), float(v[1, 0])) for a, v in interval.items()},
+    )

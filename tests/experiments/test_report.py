@@ -1,0 +1,104 @@
+"""`stackrl plot` and `stackrl table` on a synthetic sweep folder with known numbers."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+
+from stackrl.cli import main
+from stackrl.experiments.report import bootstrap_ci, load_sweep, table_sweep
+from stackrl.train.agent import DIAGNOSTIC_COLUMNS, PROGRESS_COLUMNS
+
+# env -> algo -> per-seed final returns; every curve rises linearly to its final value.
+FINALS = {
+    "EnvA-v0": {"td3": [100, 110, 90], "fstd3": [50, 60, 40], "ddpg": [200, 210, 190]},
+    "EnvB-v0": {"td3": [-10, -12, -8], "fstd3": [-30, -30, -30], "ddpg": [-5, -6, -4]},
+}
+RANDOM = {"EnvA-v0": 0.0, "EnvB-v0": -50.0}
+STEPS = [1000, 2000, 3000, 4000]
+
+
+def write_run(path, final, steps=STEPS):
+    path.mkdir(parents=True)
+    rows = [",".join(PROGRESS_COLUMNS)]
+    diag = [",".join(DIAGNOSTIC_COLUMNS)]
+    for k, step in enumerate(steps):
+        value = {c: 0.5 for c in PROGRESS_COLUMNS}
+        value.update(step=step, eval_return_mean=final * (k + 1) / len(STEPS))
+        rows.append(",".join(str(value[c]) for c in PROGRESS_COLUMNS))
+        d = {c: 0.25 for c in DIAGNOSTIC_COLUMNS}
+        d.update(step=step, cos_d_dpg=-0.9, d_norm=2.0, dpg_norm=1.0)
+        diag.append(",".join(str(d[c]) for c in DIAGNOSTIC_COLUMNS))
+    (path / "progress.csv").write_text("\n".join(rows) + "\n")
+    (path / "diagnostics.csv").write_text("\n".join(diag) + "\n")
+
+
+@pytest.fixture
+def sweep(tmp_path):
+    root = tmp_path / "sweep"
+    for env, algos in FINALS.items():
+        for algo, finals in algos.items():
+            for seed, final in enumerate(finals):
+                write_run(root / env / algo / f"seed-{seed}", final)
+    # An interrupted run: drawn, but left out of the tables.
+    write_run(root / "EnvA-v0" / "td3" / "seed-7", 1e6, steps=STEPS[:2])
+    lines = ["env,random_return"] + [f"{e},{v}" for e, v in RANDOM.items()]
+    (root / "random_returns.csv").write_text("\n".join(lines) + "\n")
+    return root
+
+
+def cell(table, section, env, col):
+    """The cell of ``env`` under the algorithm in column ``col`` of a section."""
+    part = table.split(section, 1)[1].split("###", 1)[0]
+    lines = [ln for ln in part.splitlines() if ln.startswith("|")]
+    header = [c.strip() for c in lines[0].strip("|").split("|")]
+    row = next(ln for ln in lines if ln.startswith(f"| {env} "))
+    return [c.strip() for c in row.strip("|").split("|")][header.index(col)]
+
+
+def test_table_final_best_iqm_and_incomplete(sweep):
+    table = table_sweep(sweep, reps=500)
+    # Final = last evaluation; best = max over evaluations: the same where curves rise to a
+    # positive final value, the first evaluation (final / 4) where the final value is negative.
+    assert cell(table, "### Final", "EnvA-v0", "td3").startswith("100.0 ± 8.2 ")
+    assert cell(table, "### Final", "EnvA-v0", "ddpg").startswith("**200.0 ± 8.2 ")
+    assert cell(table, "### Best", "EnvA-v0", "ddpg").startswith("**200.0 ± 8.2 ")
+    assert cell(table, "### Final", "EnvB-v0", "ddpg").startswith("**-5.0 ± 0.8 ")
+    assert cell(table, "### Best", "EnvB-v0", "ddpg").startswith("**-1.2 ± 0.2 ")
+    assert "n=3" in cell(table, "### Final", "EnvA-v0", "td3")
+    assert "EnvA-v0/td3/seed-7 (2000/4000)" in table
+    # Normalized by TD3 with the random return as 0: EnvA fstd3 (50-0)/100 = 0.5 ± 0.1,
+    # EnvB fstd3 (-30+50)/(-10+50) = 0.5; so its IQM is 0.5 exactly. TD3's is 1.
+    iqm = dict(re.findall(r"\| (\w+) \| ([\d.]+) \| \[", table.split("Aggregate IQM")[1]))
+    assert float(iqm["fstd3"]) == pytest.approx(0.5, abs=1e-9)
+    assert float(iqm["td3"]) == pytest.approx(1.0, abs=0.05)
+    assert float(iqm["ddpg"]) > 1.5
+
+
+def test_table_and_plot_from_the_cli(sweep, tmp_path, capsys):
+    out = tmp_path / "tables.md"
+    assert main(["table", str(sweep), "--reps", "200", "--out", str(out)]) == 0
+    assert capsys.readouterr().out == out.read_text()
+    plots = tmp_path / "plots"
+    assert main(["plot", str(sweep), "--out", str(plots)]) == 0
+    names = sorted(p.name for p in plots.iterdir())
+    for stem in ["EnvA-v0", "EnvB-v0", "EnvA-v0_diagnostics", "EnvB-v0_diagnostics", "all_envs"]:
+        assert f"{stem}.png" in names and f"{stem}.svg" in names
+    assert all(p.stat().st_size > 5000 for p in plots.iterdir())
+    # Bad input: a clear error, exit 2.
+    assert main(["table", str(tmp_path / "missing")]) == 2
+    (tmp_path / "empty").mkdir()
+    assert main(["table", str(tmp_path / "empty")]) == 2
+    assert "no runs found" in capsys.readouterr().err
+    assert main(["table", str(sweep), "--steps", "99999"]) == 2
+
+
+def test_load_sweep_and_bootstrap(sweep):
+    data = load_sweep(sweep)
+    assert sorted(data) == ["EnvA-v0", "EnvB-v0"]
+    assert [r.seed for r in data["EnvA-v0"]["td3"]] == [0, 1, 2, 7]
+    lo, hi = bootstrap_ci(np.array([1.0, 2.0, 3.0, 4.0]))
+    assert 1.0 <= lo < 2.5 < hi <= 4.0
+    assert bootstrap_ci(np.array([5.0])) == (5.0, 5.0)
