@@ -55,3 +55,19 @@ def test_seed_parsing_and_bad_sweeps(tmp_path, capsys):
     args = ["sweep", "--envs", "InvertedPendulum-v5", "--steps", "10", "--out", str(tmp_path)]
     assert main([*args, "--algos", "nope"]) == 2
     assert "valid algorithms" in capsys.readouterr().err
+
+
+def test_algorithm_specs_name_folders_and_set_flags(tmp_path, capsys):
+    from stackrl.experiments.sweep import plan
+
+    (run,) = plan(["fsddpg+block_size=4+normalize_obs=true"], ["E-v0"], [3], 10, "paper", tmp_path)
+    assert run.out == tmp_path / "E-v0" / "fsddpg+block_size=4+normalize_obs=true" / "seed-3"
+    cmd = run.command()
+    assert cmd[cmd.index("--algo") + 1] == "fsddpg"
+    assert cmd[cmd.index("--block-size") + 1] == "4"
+    assert "--normalize-obs" in cmd
+    args = ["sweep", "--envs", "InvertedPendulum-v5", "--steps", "10", "--out", str(tmp_path)]
+    assert main([*args, "--algos", "fsddpg+block_size=two"]) == 2
+    assert "block_size='two' is not a int" in capsys.readouterr().err
+    assert main([*args, "--algos", "fsddpg+colour=red"]) == 2
+    assert "is not FIELD=VALUE with a config field" in capsys.readouterr().err

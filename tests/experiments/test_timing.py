@@ -9,20 +9,32 @@ from stackrl.cli import main
 
 def test_time_writes_seconds_per_episode_and_ratios(tmp_path, capsys):
     out = tmp_path / "time.csv"
-    args = ["time", "--algos", "ddpg", "--envs", "InvertedPendulum-v5", "--episodes", "1"]
+    args = [
+        "time",
+        "--algos",
+        "ddpg,fsddpg+block_size=2",
+        "--envs",
+        "InvertedPendulum-v5",
+        "--episodes",
+        "1",
+    ]
     assert main([*args, "--out", str(out)]) == 0
     rows = list(csv.DictReader(open(out)))
     # The reference (fsddpg) is added when not asked for, and first.
-    assert [r["algo"] for r in rows] == ["fsddpg", "ddpg"]
+    assert [r["algo"] for r in rows] == ["fsddpg", "ddpg", "fsddpg+block_size=2"]
     assert float(rows[0]["ratio_to_fsddpg"]) == 1.0
     seconds = [float(r["seconds_per_episode"]) for r in rows]
     assert all(0.01 < s < 60 for s in seconds)
+    assert all(float(r["ratio_to_fsddpg"]) > 0 for r in rows)
     assert float(rows[1]["ratio_to_fsddpg"]) == seconds[1] / seconds[0]
     assert "InvertedPendulum-v5" in capsys.readouterr().out
 
 
 def test_time_rejects_bad_input(capsys):
     assert main(["time", "--algos", "nope", "--envs", "InvertedPendulum-v5"]) == 2
-    assert "unknown ['nope']" in capsys.readouterr().err
+    assert "unknown algorithm 'nope'" in capsys.readouterr().err
+    assert main(["time", "--algos", "ddpg+block_size=x", "--envs", "InvertedPendulum-v5"]) == 2
+    assert "block_size='x' is not a int" in capsys.readouterr().err
+    assert main(["time", "--algos", "ddpg+nofield=1", "--envs", "InvertedPendulum-v5"]) == 2
     assert main(["time", "--algos", "ddpg", "--envs", "X", "--episodes", "0"]) == 2
     assert main(["time", "--algos", "ddpg", "--envs", ""]) == 2

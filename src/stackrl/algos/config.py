@@ -270,6 +270,42 @@ def resolve(algo: str, preset: str = "standard", **overrides: Any) -> Config:
     return cfg
 
 
+def parse_algo_spec(spec: str) -> tuple[str, dict[str, Any]]:
+    """``"fsddpg+block_size=4+damping=1e-3"`` -> ``("fsddpg", {"block_size": 4, ...})``.
+
+    An algorithm preset with overrides, as one name (sweeps use it as the run folder name).
+    Values take the type of the field's default (int, float, bool, str)."""
+    algo, *pairs = spec.strip().split("+")
+    if algo not in ALGOS:
+        raise ConfigError(
+            f"unknown algorithm {algo!r} in {spec!r}; valid algorithms: {', '.join(ALGOS)}"
+        )
+    defaults = {f.name: f.default for f in dataclasses.fields(Config)}
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        key = key.replace("-", "_")
+        if not sep or key not in defaults or key in ("algo", "preset"):
+            raise ConfigError(
+                f"{spec!r}: {pair!r} is not FIELD=VALUE with a config field; write e.g. "
+                "fsddpg+block_size=4 (fields: stackrl train --help)"
+            )
+        kind = type(defaults[key])
+        try:
+            if kind is bool:
+                if text.lower() not in ("true", "false"):
+                    raise ValueError
+                value: Any = text.lower() == "true"
+            elif kind in (int, float, str):
+                value = kind(text)
+            else:
+                raise ConfigError(f"{spec!r}: field {key} cannot be set in an algorithm spec")
+        except ValueError:
+            raise ConfigError(f"{spec!r}: {key}={text!r} is not a {kind.__name__}") from None
+        out[key] = value
+    return algo, out
+
+
 def _int(cfg: Config, name: str, minimum: int) -> None:
     value = getattr(cfg, name)
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:

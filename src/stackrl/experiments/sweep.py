@@ -21,7 +21,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from stackrl.algos.config import ALGOS, ConfigError
+from stackrl.algos.config import ConfigError, parse_algo_spec
 
 
 @dataclass(frozen=True)
@@ -35,7 +35,14 @@ class Run:
     extra: tuple[str, ...] = ()
 
     def command(self) -> list[str]:
-        cmd = [sys.executable, "-m", "stackrl.cli", "train", "--algo", self.algo]
+        algo, overrides = parse_algo_spec(self.algo)
+        cmd = [sys.executable, "-m", "stackrl.cli", "train", "--algo", algo]
+        for key, value in overrides.items():
+            flag = "--" + key.replace("_", "-")
+            if isinstance(value, bool):
+                cmd.append(flag if value else "--no-" + key.replace("_", "-"))
+            else:
+                cmd += [flag, str(value)]
         cmd += ["--env", self.env, "--seed", str(self.seed), "--steps", str(self.steps)]
         cmd += ["--preset", self.preset, "--out", str(self.out), "--no-progress", *self.extra]
         if self.out.exists():
@@ -134,7 +141,12 @@ def cmd_sweep(args: list[str]) -> int:
         i = args.index("--")
         args, extra = args[:i], args[i + 1 :]
     parser = argparse.ArgumentParser(prog="stackrl sweep", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--algos", required=True, help="comma-separated, from `stackrl list`")
+    parser.add_argument(
+        "--algos",
+        required=True,
+        help="comma-separated, from `stackrl list`; ALGO+field=value overrides a field for "
+        "that algorithm (e.g. fsddpg+block_size=4), and names its folder",
+    )
     parser.add_argument("--envs", required=True, help="comma-separated environment ids")
     parser.add_argument("--seeds", default="0-4", help="e.g. 0-4 or 0,2,7")
     parser.add_argument("--steps", type=int, required=True)
@@ -145,9 +157,10 @@ def cmd_sweep(args: list[str]) -> int:
     parser.add_argument("--workers", type=int, default=1, help="parallel runs (local backend)")
     ns = parser.parse_args(args)
     algos = [a for a in ns.algos.split(",") if a]
-    unknown = [a for a in algos if a not in ALGOS]
-    if unknown or not algos:
-        raise ConfigError(f"--algos: unknown {unknown}; valid algorithms: {', '.join(ALGOS)}")
+    if not algos:
+        raise ConfigError("--algos: give at least one algorithm (stackrl list)")
+    for spec in algos:  # ALGO or ALGO+field=value+...; raises naming what is wrong
+        parse_algo_spec(spec)
     envs = [e for e in ns.envs.split(",") if e]
     if not envs:
         raise ConfigError("--envs: give at least one environment id")

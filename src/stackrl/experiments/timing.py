@@ -17,7 +17,7 @@ import statistics
 import time
 from pathlib import Path
 
-from stackrl.algos.config import ALGOS, ConfigError
+from stackrl.algos.config import ConfigError, parse_algo_spec
 from stackrl.train.files import atomic_write_bytes
 
 EPISODE_STEPS = 1000
@@ -54,7 +54,9 @@ def seconds_per_episode(
 
 def cmd_time(args: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="stackrl time", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--algos", required=True, help="comma-separated, from `stackrl list`")
+    parser.add_argument(
+        "--algos", required=True, help="comma-separated; ALGO+field=value sets a field"
+    )
     parser.add_argument("--envs", required=True, help="comma-separated environment ids")
     parser.add_argument("--episodes", type=int, default=3, help="timed episodes per algorithm")
     parser.add_argument("--preset", default="paper", choices=["paper", "standard"])
@@ -62,9 +64,9 @@ def cmd_time(args: list[str]) -> int:
     parser.add_argument("--out", default=None, help="also write the numbers as CSV here")
     ns = parser.parse_args(args)
     algos = [a for a in ns.algos.split(",") if a]
-    unknown = [a for a in algos + [ns.reference] if a not in ALGOS]
-    if unknown or not algos:
-        raise ConfigError(f"--algos/--reference: unknown {unknown}; valid: {', '.join(ALGOS)}")
+    if not algos:
+        raise ConfigError("--algos: give at least one algorithm (stackrl list)")
+    specs = {a: parse_algo_spec(a) for a in [*algos, ns.reference]}
     envs = [e for e in ns.envs.split(",") if e]
     if not envs:
         raise ConfigError("--envs: give at least one environment id")
@@ -73,17 +75,17 @@ def cmd_time(args: list[str]) -> int:
     if ns.reference not in algos:
         algos = [ns.reference, *algos]
     rows = []
-    print(f"{'environment':<28} {'algo':<16} {'s/episode':>10} {'/ ' + ns.reference:>12}")
+    print(f"{'environment':<28} {'algo':<24} {'s/episode':>10} {'/ ' + ns.reference:>12}")
     for env in envs:
         per_algo = {}
         for algo in algos:
-            per_algo[algo] = statistics.median(
-                seconds_per_episode(algo, env, ns.episodes, ns.preset)
-            )
+            name, overrides = specs[algo]
+            times = seconds_per_episode(name, env, ns.episodes, ns.preset, **overrides)
+            per_algo[algo] = statistics.median(times)
         ref = per_algo[ns.reference]
         for algo in algos:
             sec = per_algo[algo]
-            print(f"{env:<28} {algo:<16} {sec:>10.3f} {sec / ref:>12.2f}", flush=True)
+            print(f"{env:<28} {algo:<24} {sec:>10.3f} {sec / ref:>12.2f}", flush=True)
             rows.append(f"{env},{algo},{sec!r},{sec / ref!r}")
     if ns.out is not None:
         text = f"env,algo,seconds_per_episode,ratio_to_{ns.reference}\n" + "\n".join(rows) + "\n"
