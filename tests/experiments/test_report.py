@@ -75,6 +75,9 @@ def test_table_final_best_iqm_and_incomplete(sweep):
     assert float(iqm["fstd3"]) == pytest.approx(0.5, abs=1e-9)
     assert float(iqm["td3"]) == pytest.approx(1.0, abs=0.05)
     assert float(iqm["ddpg"]) > 1.5
+    # Diagnostics: the synthetic runs log cos -0.9, |D| = 2 |∇θJ|, losses 0.25.
+    diag = table.split("### Diagnostics")[1]
+    assert "| EnvA-v0 | fstd3 | -0.9 | 2 | 0.25 | 0.25 |" in diag
 
 
 def test_table_and_plot_from_the_cli(sweep, tmp_path, capsys):

@@ -285,16 +285,48 @@ def table_sweep(
                 cells.append(
                     f"{vals.mean():.1f} ± {vals.std():.1f} [{lo:.0f}, {hi:.0f}] n={len(vals)}"
                 )
-            best = max(means, key=means.get) if means else None
-            cells = [
-                f"**{c}**" if algo == best else c for algo, c in zip(algos, cells, strict=True)
+            top = max(means.values()) if means else math.nan
+            cells = [  # every algorithm tied with the best mean is bold
+                f"**{c}**" if means.get(algo, -math.inf) >= top - 1e-9 else c
+                for algo, c in zip(algos, cells, strict=True)
             ]
             lines.append(f"| {env} | " + " | ".join(cells) + " |")
         lines.append("")
     lines += _iqm_section(root, complete, algos, reps, baseline)
+    lines += ["", *_diagnostics_section(complete)]
     if incomplete:
         lines += ["", "Incomplete runs (left out): " + ", ".join(incomplete)]
     return "\n".join(lines) + "\n"
+
+
+def _diagnostics_section(complete: dict[str, dict[str, list[Run]]]) -> list[str]:
+    """Per (env, algo): what the actor direction and the critic did, from diagnostics.csv."""
+    lines = [
+        "### Diagnostics (medians over every logged interval of every complete seed)",
+        "",
+        "| environment | algorithm | cos(D, ∇θJ) | abs(D) / abs(∇θJ) | critic loss, last 10% "
+        "| (Q(s, π(s)) - y)², last 10% |",
+        "|---|---|---|---|---|---|",
+    ]
+    for env in sorted(complete):
+        for algo in _algo_order(complete[env]):
+            rows = [r for run in complete[env][algo] for r in run.diagnostics]
+            if not rows:
+                continue
+            last = max(r["step"] for r in rows)
+            tail = [r for r in rows if r["step"] >= 0.9 * last]
+
+            def med(values):
+                values = [v for v in values if math.isfinite(v)]
+                return f"{np.median(values):.3g}" if values else "–"
+
+            lines.append(
+                f"| {env} | {algo} | {med(r['cos_d_dpg'] for r in rows)} | "
+                f"{med(r['d_norm'] / r['dpg_norm'] for r in rows if r['dpg_norm'] > 0)} | "
+                f"{med(r['critic_loss'] for r in tail)} | "
+                f"{med(r['critic_residual'] for r in tail)} |"
+            )
+    return lines
 
 
 def _iqm_section(root, complete, algos, reps, baseline) -> list[str]:
