@@ -7,17 +7,20 @@ An episode is 1000 environment steps and the updates the loop makes during them 
 (1000 random, then updating: compiled, buffer filling); no evaluation is timed. Printed per
 environment: seconds per episode per algorithm (median over episodes, each timed on its own)
 and the ratio to the reference algorithm (FSDDPG by default), all measured in this process one
-after another. Optionally written as CSV.
+after another. Optionally written as CSV. A run that diverges before or during its timed
+episodes is reported as diverged (NaN) and the others are still timed.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import time
 from pathlib import Path
 
 from stackrl.algos.config import ConfigError, parse_algo_spec
+from stackrl.train.agent import TrainingDiverged
 from stackrl.train.files import atomic_write_bytes
 
 EPISODE_STEPS = 1000
@@ -80,7 +83,11 @@ def cmd_time(args: list[str]) -> int:
         per_algo = {}
         for algo in algos:
             name, overrides = specs[algo]
-            times = seconds_per_episode(name, env, ns.episodes, ns.preset, **overrides)
+            try:
+                times = seconds_per_episode(name, env, ns.episodes, ns.preset, **overrides)
+            except TrainingDiverged as exc:  # no time for it; the others still count
+                print(f"{env:<28} {algo:<24} {'diverged':>10}  ({exc})", flush=True)
+                times = [math.nan]
             per_algo[algo] = statistics.median(times)
         ref = per_algo[ns.reference]
         for algo in algos:
