@@ -44,6 +44,10 @@ def sweep(tmp_path):
                 write_run(root / env / algo / f"seed-{seed}", final)
     # An interrupted run: drawn, but left out of the tables.
     write_run(root / "EnvA-v0" / "td3" / "seed-7", 1e6, steps=STEPS[:2])
+    write_run(root / "EnvB-v0" / "td3" / "seed-8", 1e6, steps=STEPS[:3])
+    (root / "EnvB-v0" / "td3" / "seed-8.log").write_text(
+        "stackrl train: training diverged at step 3500: the DPG gradient is nan\n"
+    )
     lines = ["env,random_return"] + [f"{e},{v}" for e, v in RANDOM.items()]
     (root / "random_returns.csv").write_text("\n".join(lines) + "\n")
     return root
@@ -69,6 +73,7 @@ def test_table_final_best_iqm_and_incomplete(sweep):
     assert cell(table, "### Best", "EnvB-v0", "ddpg").startswith("**-1.2 ± 0.2 ")
     assert "n=3" in cell(table, "### Final", "EnvA-v0", "td3")
     assert "EnvA-v0/td3/seed-7 (2000/4000)" in table
+    assert "EnvB-v0/td3/seed-8 (3000/4000; training diverged at step 3500)" in table
     # Normalized by TD3 with the random return as 0: EnvA fstd3 (50-0)/100 = 0.5 ± 0.1,
     # EnvB fstd3 (-30+50)/(-10+50) = 0.5; so its IQM is 0.5 exactly. TD3's is 1.
     iqm = dict(re.findall(r"\| (\w+) \| ([\d.]+) \| \[", table.split("Aggregate IQM")[1]))
@@ -102,6 +107,8 @@ def test_load_sweep_and_bootstrap(sweep):
     data = load_sweep(sweep)
     assert sorted(data) == ["EnvA-v0", "EnvB-v0"]
     assert [r.seed for r in data["EnvA-v0"]["td3"]] == [0, 1, 2, 7]
+    assert data["EnvB-v0"]["td3"][-1].diverged.startswith("training diverged at step 3500")
+    assert not data["EnvB-v0"]["td3"][0].diverged
     lo, hi = bootstrap_ci(np.array([1.0, 2.0, 3.0, 4.0]))
     assert 1.0 <= lo < 2.5 < hi <= 4.0
     assert bootstrap_ci(np.array([5.0])) == (5.0, 5.0)

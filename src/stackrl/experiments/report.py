@@ -39,6 +39,7 @@ class Run:
     seed: int
     progress: list[dict[str, float]]
     diagnostics: list[dict[str, float]]
+    diverged: str = ""  # the divergence message of its log (DIR/ENV/ALGO/seed-S.log), if any
 
     @property
     def last_step(self) -> int:
@@ -66,6 +67,10 @@ def load_sweep(root: Path) -> dict[str, dict[str, list[Run]]]:
             continue
         diag = run_dir / "diagnostics.csv"
         run = Run(env, algo, int(match.group(1)), rows, read_csv(diag) if diag.exists() else [])
+        log = run_dir.parent / f"{run_dir.name}.log"
+        if log.exists():
+            said = re.findall(r"training diverged at step \d+[^\n]*", log.read_text())
+            run.diverged = said[-1] if said else ""
         out.setdefault(env, {}).setdefault(algo, []).append(run)
     if not out:
         raise ConfigError(
@@ -256,7 +261,8 @@ def table_sweep(
         for algo in _algo_order(data[env]):
             done = [r for r in data[env][algo] if r.last_step >= budget]
             incomplete += [
-                f"{env}/{algo}/seed-{r.seed} ({r.last_step}/{budget})"
+                f"{env}/{algo}/seed-{r.seed} ({r.last_step}/{budget}"
+                + (f"; {r.diverged.split(':')[0]})" if r.diverged else ")")
                 for r in data[env][algo]
                 if r.last_step < budget
             ]
@@ -295,7 +301,8 @@ def table_sweep(
     lines += _iqm_section(root, complete, algos, reps, baseline)
     lines += ["", *_diagnostics_section(complete)]
     if incomplete:
-        lines += ["", "Incomplete runs (left out): " + ", ".join(incomplete)]
+        lines += ["", "Incomplete runs (left out; last evaluation step / budget): "]
+        lines += [", ".join(incomplete)]
     return "\n".join(lines) + "\n"
 
 
