@@ -148,9 +148,13 @@ def cmd_plot(args: list[str]) -> int:
 
         paths = plot_run(run, out)
     elif run.is_dir():
-        from stackrl.experiments.report import plot_sweep
+        from stackrl.experiments.report import find_sweeps, plot_sweep
 
-        paths = plot_sweep(run, out if out is not None else run / "plots")
+        sweeps = find_sweeps(run)
+        paths = []
+        for sweep in sweeps:  # one folder of plots per sweep under --out
+            base = out if out is not None else run / "plots"
+            paths += plot_sweep(sweep, base if sweep == run else base / sweep.name)
     else:
         raise UsageError(f"{ns.run}: not a run directory or a sweep folder")
     for path in paths:
@@ -167,7 +171,9 @@ def cmd_table(args: list[str]) -> int:
         epilog=doc.split("\n\n", 2)[2],
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("sweep", help="a sweep folder DIR/ENV/ALGO/seed-S")
+    parser.add_argument(
+        "sweep", help="a sweep folder DIR/ENV/ALGO/seed-S, or a folder of them (results)"
+    )
     parser.add_argument("--steps", type=int, default=None, help="budget a run must reach")
     parser.add_argument("--baseline", default="td3", help="normalizer of the IQM")
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
@@ -179,10 +185,14 @@ def cmd_table(args: list[str]) -> int:
         raise UsageError(f"--reps={ns.reps}: must be an integer >= 10")
     from pathlib import Path
 
-    from stackrl.experiments.report import table_sweep
+    from stackrl.experiments.report import find_sweeps, table_sweep
     from stackrl.train.files import atomic_write_bytes
 
-    text = table_sweep(Path(ns.sweep), ns.steps, ns.reps, ns.baseline)
+    sweeps = find_sweeps(Path(ns.sweep))
+    parts = [table_sweep(sweep, ns.steps, ns.reps, ns.baseline) for sweep in sweeps]
+    if len(sweeps) > 1:
+        parts = [f"## {sweep}\n\n{part}" for sweep, part in zip(sweeps, parts, strict=True)]
+    text = "\n".join(parts)
     if ns.out is not None:
         atomic_write_bytes(Path(ns.out), text.encode())
     print(text, end="")

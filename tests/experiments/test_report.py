@@ -95,12 +95,24 @@ def test_table_and_plot_from_the_cli(sweep, tmp_path, capsys):
     for stem in ["EnvA-v0", "EnvB-v0", "EnvA-v0_diagnostics", "EnvB-v0_diagnostics", "all_envs"]:
         assert f"{stem}.png" in names and f"{stem}.svg" in names
     assert all(p.stat().st_size > 5000 for p in plots.iterdir())
+    # A folder of sweeps: one section (and one plot folder) per sweep.
+    (tmp_path / "all").mkdir()
+    sweep.rename(tmp_path / "all" / "mujoco")
+    write_run(tmp_path / "all" / "other" / "EnvC-v0" / "td3" / "seed-0", 5.0)
+    (tmp_path / "all" / "other" / "random_returns.csv").write_text("env,random_return\nEnvC-v0,0\n")
+    capsys.readouterr()
+    assert main(["table", str(tmp_path / "all"), "--reps", "50"]) == 0
+    text = capsys.readouterr().out
+    assert f"## {tmp_path / 'all' / 'mujoco'}" in text and "| EnvC-v0 |" in text
+    assert main(["plot", str(tmp_path / "all"), "--out", str(tmp_path / "p2")]) == 0
+    assert (tmp_path / "p2" / "other" / "EnvC-v0.svg").exists()
+    assert (tmp_path / "p2" / "mujoco" / "EnvB-v0.png").exists()
     # Bad input: a clear error, exit 2.
     assert main(["table", str(tmp_path / "missing")]) == 2
     (tmp_path / "empty").mkdir()
     assert main(["table", str(tmp_path / "empty")]) == 2
     assert "no runs found" in capsys.readouterr().err
-    assert main(["table", str(sweep), "--steps", "99999"]) == 2
+    assert main(["table", str(tmp_path / "all" / "mujoco"), "--steps", "99999"]) == 2
 
 
 def test_load_sweep_and_bootstrap(sweep):

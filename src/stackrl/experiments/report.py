@@ -83,6 +83,25 @@ def load_sweep(root: Path) -> dict[str, dict[str, list[Run]]]:
     return out
 
 
+def find_sweeps(root: Path) -> list[Path]:
+    """``[root]`` if it is a sweep folder, else its sub-folders that are (``results/`` holds
+    ``results/mujoco``, ``results/direction``, ...)."""
+    root = Path(root)
+    if not root.is_dir():
+        raise ConfigError(f"{root}: not a folder; give a sweep folder (DIR/ENV/ALGO/seed-S)")
+    if any(root.glob("*/*/seed-*/progress.csv")):
+        return [root]
+    found = sorted(
+        p for p in root.iterdir() if p.is_dir() and any(p.glob("*/*/seed-*/progress.csv"))
+    )
+    if not found:
+        raise ConfigError(
+            f"{root}: no runs found (expected DIR/ENV/ALGO/seed-S/progress.csv, as written by "
+            "stackrl sweep, in it or in its sub-folders)"
+        )
+    return found
+
+
 def _algo_order(algos) -> list[str]:
     known = [a for a in ALGOS if a in algos]
     return known + sorted(a for a in algos if a not in ALGOS)
