@@ -164,7 +164,7 @@ def plot_sweep(root: Path, out: Path) -> list[Path]:
                 target.plot(steps, mean, color=colors[algo], label=label, lw=1.4)
                 target.fill_between(steps, lo, hi, color=colors[algo], alpha=0.18, lw=0)
             target.set_title(env)
-            target.set_xlabel("environment steps")
+            _steps_axis(target)
             target.set_ylabel("evaluation return")
             target.grid(alpha=0.3)
         ax.legend(fontsize=8)
@@ -177,6 +177,14 @@ def plot_sweep(root: Path, out: Path) -> list[Path]:
     for ext in ("png", "svg"):
         paths.append(_save(overview, out / f"all_envs.{ext}", close=ext == "svg"))
     return paths
+
+
+def _steps_axis(ax) -> None:
+    """Environment steps in thousands (``300k``), so the tick labels do not overlap."""
+    from matplotlib.ticker import FuncFormatter
+
+    ax.set_xlabel("environment steps")
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:g}k" if x else "0"))
 
 
 def _save(fig, path: Path, close: bool) -> Path:
@@ -211,7 +219,7 @@ def _plot_diagnostics(algos: dict[str, list[Run]], env: str, out: Path, colors) 
             steps = sorted(series)
             ax.plot(steps, [np.mean(series[s]) for s in steps], color=colors[algo], label=algo)
         ax.set_title(label)
-        ax.set_xlabel("environment steps")
+        _steps_axis(ax)
         if log:
             ax.set_yscale("log")
         ax.grid(alpha=0.3)
