@@ -22,7 +22,13 @@ import time
 import jax
 import numpy as np
 
-from stackrl.algos.config import ALGOS, DENSE_HESSIAN_LIMIT, forms_dense_hessian, resolve
+from stackrl.algos.config import (
+    ALGOS,
+    DENSE_HESSIAN_LIMIT,
+    forms_dense_hessian,
+    parse_algo_spec,
+    resolve,
+)
 from stackrl.algos.learner import Batch, Learner
 
 OBS_DIM, ACT_DIM = 17, 6
@@ -32,26 +38,10 @@ def n_params(tree) -> int:
     return sum(int(np.prod(x.shape)) for x in jax.tree_util.tree_leaves(tree))
 
 
-def parse_spec(spec: str) -> tuple[str, dict]:
-    """``algo+field=value+...`` -> (algo, overrides); values are int, float or str."""
-    algo, *pairs = spec.split("+")
-    overrides = {}
-    for pair in pairs:
-        key, value = pair.split("=", 1)
-        for cast in (int, float):
-            try:
-                value = cast(value)
-                break
-            except ValueError:
-                pass
-        overrides[key] = value
-    return algo, overrides
-
-
 def prepare(spec: str, size: str, burst: int, batch_size=None, hidden=None):
     """A compiled ``run()`` doing one burst of ``spec`` (None where a dense Hessian is too
     big), and the critic's parameter count."""
-    algo, overrides = parse_spec(spec)
+    algo, overrides = parse_algo_spec(spec)
     if batch_size is not None:
         overrides.setdefault("batch_size", batch_size)
     if hidden is not None:

@@ -44,7 +44,7 @@ def sweep(tmp_path):
                 write_run(root / env / algo / f"seed-{seed}", final)
     # An interrupted run: drawn, but left out of the tables.
     write_run(root / "EnvA-v0" / "td3" / "seed-7", 1e6, steps=STEPS[:2])
-    write_run(root / "EnvB-v0" / "td3" / "seed-8", 1e6, steps=STEPS[:3])
+    write_run(root / "EnvB-v0" / "td3" / "seed-8", -40 / 3, steps=STEPS[:3])  # last: -10
     (root / "EnvB-v0" / "td3" / "seed-8.log").write_text(
         "stackrl train: training diverged at step 3500: the DPG gradient is nan\n"
     )
@@ -66,14 +66,23 @@ def test_table_final_best_iqm_and_incomplete(sweep):
     table = table_sweep(sweep, reps=500)
     # Final = last evaluation; best = max over evaluations: the same where curves rise to a
     # positive final value, the first evaluation (final / 4) where the final value is negative.
-    assert cell(table, "### Final", "EnvA-v0", "td3").startswith("100.0 ± 8.2 ")
-    assert cell(table, "### Final", "EnvA-v0", "ddpg").startswith("**200.0 ± 8.2 ")
-    assert cell(table, "### Best", "EnvA-v0", "ddpg").startswith("**200.0 ± 8.2 ")
-    assert cell(table, "### Final", "EnvB-v0", "ddpg").startswith("**-5.0 ± 0.8 ")
+    assert cell(table, "### Final", "EnvA-v0", "td3").startswith("100.0 ± 10.0 ")
+    assert cell(table, "### Final", "EnvA-v0", "ddpg").startswith("**200.0 ± 10.0 ")
+    assert cell(table, "### Best", "EnvA-v0", "ddpg").startswith("**200.0 ± 10.0 ")
+    assert cell(table, "### Final", "EnvB-v0", "ddpg").startswith("**-5.0 ± 1.0 ")
+    assert cell(table, "### Final", "EnvB-v0", "td3").startswith("-10.0 ± 1.6 ")
     assert cell(table, "### Best", "EnvB-v0", "ddpg").startswith("**-1.2 ± 0.2 ")
     assert "n=3" in cell(table, "### Final", "EnvA-v0", "td3")
+    # Interrupted: listed and left out. Diverged: counted with its last evaluation (-10 at
+    # step 3000), and said so.
     assert "EnvA-v0/td3/seed-7 (2000/4000)" in table
-    assert "EnvB-v0/td3/seed-8 (3000/4000; training diverged at step 3500)" in table
+    assert "n=4, 1 diverged" in cell(table, "### Final", "EnvB-v0", "td3")
+    # A smaller budget cuts every run there: scored at step 2000 (final / 2), and the run
+    # interrupted at 2000 now counts (1e6 / 2).
+    short = table_sweep(sweep, steps=2000, reps=100)
+    assert cell(short, "### Final", "EnvA-v0", "ddpg").startswith("100.0 ± 5.0 ")
+    assert cell(short, "### Final", "EnvA-v0", "td3").startswith("**125037.5 ± ")
+    assert "n=4" in cell(short, "### Final", "EnvA-v0", "td3")
     # Normalized by TD3 with the random return as 0: EnvA fstd3 (50-0)/100 = 0.5 ± 0.1,
     # EnvB fstd3 (-30+50)/(-10+50) = 0.5; so its IQM is 0.5 exactly. TD3's is 1.
     iqm = dict(re.findall(r"\| (\w+) \| ([\d.]+) \| \[", table.split("Aggregate IQM")[1]))
@@ -112,7 +121,7 @@ def test_table_and_plot_from_the_cli(sweep, tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert main(["table", str(tmp_path / "empty")]) == 2
     assert "no runs found" in capsys.readouterr().err
-    assert main(["table", str(tmp_path / "all" / "mujoco"), "--steps", "99999"]) == 2
+    assert main(["table", str(tmp_path / "all" / "other"), "--steps", "99999"]) == 2
 
 
 def test_load_sweep_and_bootstrap(sweep):

@@ -71,3 +71,21 @@ def test_algorithm_specs_name_folders_and_set_flags(tmp_path, capsys):
     assert "block_size='two' is not a int" in capsys.readouterr().err
     assert main([*args, "--algos", "fsddpg+colour=red"]) == 2
     assert "is not FIELD=VALUE with a config field" in capsys.readouterr().err
+
+
+def test_algorithm_specs_reject_run_identity_fields_and_keep_signed_values():
+    from stackrl.algos.config import parse_algo_spec
+
+    assert parse_algo_spec("fsddpg+sign=+1+damping=1e+3") == (
+        "fsddpg",
+        {"sign": 1.0, "damping": 1000.0},
+    )
+    assert parse_algo_spec("td3+normalize_obs=false") == ("td3", {"normalize_obs": False})
+    for bad, said in [
+        ("td3+seed=3", "seed cannot be set"),
+        ("td3+steps=10", "steps cannot be set"),
+        ("td3+actor_hidden=64", "actor_hidden cannot be set"),
+        ("td3+normalize_obs=maybe", "is not a bool"),
+    ]:
+        with pytest.raises(ConfigError, match=said):
+            parse_algo_spec(bad)

@@ -38,3 +38,22 @@ def test_time_rejects_bad_input(capsys):
     assert main(["time", "--algos", "ddpg+nofield=1", "--envs", "InvertedPendulum-v5"]) == 2
     assert main(["time", "--algos", "ddpg", "--envs", "X", "--episodes", "0"]) == 2
     assert main(["time", "--algos", "ddpg", "--envs", ""]) == 2
+
+
+def test_time_reports_a_diverging_algorithm_and_times_the_others(tmp_path, monkeypatch, capsys):
+    from stackrl.experiments import timing
+    from stackrl.train.agent import TrainingDiverged
+
+    def fake(algo, env, episodes, preset, **overrides):
+        if overrides.get("block_size") == 4:
+            raise TrainingDiverged("training diverged at step 2150: a parameter is NaN")
+        return [0.5] * episodes
+
+    monkeypatch.setattr(timing, "seconds_per_episode", fake)
+    out = tmp_path / "t.csv"
+    args = ["time", "--algos", "fsddpg+block_size=4,ddpg", "--envs", "E-v0", "--out", str(out)]
+    assert main(args) == 0
+    rows = {r["algo"]: r for r in csv.DictReader(open(out))}
+    assert rows["fsddpg+block_size=4"]["seconds_per_episode"] == "nan"
+    assert float(rows["ddpg"]["ratio_to_fsddpg"]) == 1.0
+    assert "diverged" in capsys.readouterr().out

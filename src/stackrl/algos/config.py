@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -270,12 +271,17 @@ def resolve(algo: str, preset: str = "standard", **overrides: Any) -> Config:
     return cfg
 
 
+# Fields a spec may not set: they say which run it is, or how it is driven, not what it is.
+_NOT_IN_SPECS = ("algo", "preset", "env", "seed", "steps", "out", "resume", "progress")
+
+
 def parse_algo_spec(spec: str) -> tuple[str, dict[str, Any]]:
     """``"fsddpg+block_size=4+damping=1e-3"`` -> ``("fsddpg", {"block_size": 4, ...})``.
 
     An algorithm preset with overrides, as one name (sweeps use it as the run folder name).
-    Values take the type of the field's default (int, float, bool, str)."""
-    algo, *pairs = spec.strip().split("+")
+    Values take the type of the field's default (int, float, bool, str); a ``+`` inside a
+    value (``sign=+1``, ``1e+3``) is part of the value."""
+    algo, *pairs = re.split(r"\+(?=[A-Za-z_][\w-]*=)", spec.strip())
     if algo not in ALGOS:
         raise ConfigError(
             f"unknown algorithm {algo!r} in {spec!r}; valid algorithms: {', '.join(ALGOS)}"
@@ -285,21 +291,24 @@ def parse_algo_spec(spec: str) -> tuple[str, dict[str, Any]]:
     for pair in pairs:
         key, sep, text = pair.partition("=")
         key = key.replace("-", "_")
-        if not sep or key not in defaults or key in ("algo", "preset"):
+        if not sep or key not in defaults:
             raise ConfigError(
                 f"{spec!r}: {pair!r} is not FIELD=VALUE with a config field; write e.g. "
                 "fsddpg+block_size=4 (fields: stackrl train --help)"
             )
         kind = type(defaults[key])
+        if key in _NOT_IN_SPECS or kind not in (bool, int, float, str):
+            raise ConfigError(
+                f"{spec!r}: {key} cannot be set in an algorithm spec (not allowed: "
+                f"{', '.join(_NOT_IN_SPECS)} and non-scalar fields)"
+            )
         try:
             if kind is bool:
                 if text.lower() not in ("true", "false"):
                     raise ValueError
                 value: Any = text.lower() == "true"
-            elif kind in (int, float, str):
-                value = kind(text)
             else:
-                raise ConfigError(f"{spec!r}: field {key} cannot be set in an algorithm spec")
+                value = kind(text)
         except ValueError:
             raise ConfigError(f"{spec!r}: {key}={text!r} is not a {kind.__name__}") from None
         out[key] = value

@@ -332,8 +332,14 @@ def _factored_gauss_newton(
     taps = q_taps(w, obs, act)
     leaves = jax.tree_util.tree_leaves(taps.factors, is_leaf=lambda x: isinstance(x, LeafFactor))
     layout = leaf_layout(w)
-    if len(leaves) != len(layout) or not all(isinstance(f, LeafFactor) for f in leaves):
-        raise ValueError("q_taps must return one LeafFactor per parameter array of w")
+    if len(leaves) != len(layout) or not all(
+        isinstance(f, LeafFactor) and f.a.shape[1] * f.d.shape[1] == n
+        for f, (_, n) in zip(leaves, layout, strict=False)
+    ):
+        raise ValueError(
+            "q_taps must return one LeafFactor per parameter array of w, in leaf order, with "
+            "a.shape[1] * d.shape[1] equal to that array's size"
+        )
 
     def ht_times(r):
         return pi_vjp((r[:, None] * taps.dq_da).astype(act.dtype))[0]

@@ -18,6 +18,7 @@ written by :func:`random_returns` when missing), so 0 is random and 1 is TD3.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import re
 from dataclasses import dataclass
@@ -69,8 +70,9 @@ def load_sweep(root: Path) -> dict[str, dict[str, list[Run]]]:
         run = Run(env, algo, int(match.group(1)), rows, read_csv(diag) if diag.exists() else [])
         log = run_dir.parent / f"{run_dir.name}.log"
         if log.exists():
+            # The last word of the log: a rollback message means it recovered.
             said = re.findall(r"training diverged at step \d+[^\n]*", log.read_text())
-            run.diverged = said[-1] if said else ""
+            run.diverged = said[-1] if said and "rolled back" not in said[-1] else ""
         out.setdefault(env, {}).setdefault(algo, []).append(run)
     if not out:
         raise ConfigError(
@@ -211,7 +213,10 @@ def _plot_diagnostics(algos: dict[str, list[Run]], env: str, out: Path, colors) 
             series: dict[float, list[float]] = {}
             for run in algos[algo]:
                 for r in run.diagnostics:
-                    value = r[key] / r["dpg_norm"] if key == "d_norm" else r[key]
+                    if key == "d_norm":
+                        value = r[key] / r["dpg_norm"] if r["dpg_norm"] > 0 else math.nan
+                    else:
+                        value = r[key]
                     if math.isfinite(value):
                         series.setdefault(r["step"], []).append(value)
             if not series:
@@ -286,13 +291,15 @@ def table_sweep(
     for env in sorted(data):
         budget = steps or max(r.last_step for runs in data[env].values() for r in runs)
         for algo in _algo_order(data[env]):
-            done = [r for r in data[env][algo] if r.last_step >= budget]
-            incomplete += [
-                f"{env}/{algo}/seed-{r.seed} ({r.last_step}/{budget}"
-                + (f"; {r.diverged.split(':')[0]})" if r.diverged else ")")
-                for r in data[env][algo]
-                if r.last_step < budget
-            ]
+            done = []
+            for r in data[env][algo]:
+                if r.last_step >= budget or r.diverged:
+                    # Scored on its evaluations up to the budget; a diverged run on its last
+                    # evaluation before it diverged (it counts, so instability is not hidden).
+                    rows = [row for row in r.progress if row["step"] <= budget]
+                    done.append(dataclasses.replace(r, progress=rows))
+                else:
+                    incomplete.append(f"{env}/{algo}/seed-{r.seed} ({r.last_step}/{budget})")
             if done:
                 complete.setdefault(env, {})[algo] = done
     if not complete:
@@ -300,7 +307,8 @@ def table_sweep(
     algos = _algo_order({a for e in complete.values() for a in e})
     for kind, index in (("Final", 0), ("Best", 1)):
         lines += [
-            f"### {kind} evaluation return (mean ± std over seeds [95% bootstrap CI], n seeds)",
+            f"### {kind} evaluation return (mean ± sample std over seeds [95% bootstrap CI of "
+            "the mean], n seeds; a diverged seed counts with its last evaluation)",
             "",
             "| environment | " + " | ".join(algos) + " |",
             "|---|" + "---|" * len(algos),
@@ -314,9 +322,12 @@ def table_sweep(
                     continue
                 vals = np.array([run_scores(r)[index] for r in runs])
                 means[algo] = vals.mean()
-                lo, hi = bootstrap_ci(vals)
+                lo, hi = bootstrap_ci(vals, reps)
+                diverged = sum(bool(r.diverged) for r in runs)
                 cells.append(
-                    f"{vals.mean():.1f} ± {vals.std():.1f} [{lo:.0f}, {hi:.0f}] n={len(vals)}"
+                    f"{vals.mean():.1f} ± {vals.std(ddof=1) if len(vals) > 1 else 0.0:.1f} "
+                    f"[{lo:.1f}, {hi:.1f}] n={len(vals)}"
+                    + (f", {diverged} diverged" if diverged else "")
                 )
             top = max(means.values()) if means else math.nan
             cells = [  # every algorithm tied with the best mean is bold
@@ -328,7 +339,7 @@ def table_sweep(
     lines += _iqm_section(root, complete, algos, reps, baseline)
     lines += ["", *_diagnostics_section(complete)]
     if incomplete:
-        lines += ["", "Incomplete runs (left out; last evaluation step / budget): "]
+        lines += ["", "Incomplete runs (interrupted; left out; last evaluation step / budget): "]
         lines += [", ".join(incomplete)]
     return "\n".join(lines) + "\n"
 

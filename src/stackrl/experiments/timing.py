@@ -32,26 +32,24 @@ def seconds_per_episode(
     """Wall seconds of each of ``episodes`` timed episodes (1000 steps with their updates)."""
     import stackrl
 
-    agent = stackrl.make(
-        algo,
-        env=env,
-        seed=seed,
-        preset=preset,
+    protocol = dict(
         start_steps=1000,
         update_after=1000,
         eval_every=10**9,
         log_every=10**9,
         progress=False,
         tensorboard=False,
-        **overrides,
     )
-    agent.learn(2 * EPISODE_STEPS, evaluate_at_end=False)
-    times = []
-    for _ in range(episodes):
-        t0 = time.perf_counter()
-        agent.learn(EPISODE_STEPS, evaluate_at_end=False)
-        times.append(time.perf_counter() - t0)
-    agent.close()
+    agent = stackrl.make(algo, env=env, seed=seed, preset=preset, **{**protocol, **overrides})
+    try:
+        agent.learn(2 * EPISODE_STEPS, evaluate_at_end=False)
+        times = []
+        for _ in range(episodes):
+            t0 = time.perf_counter()
+            agent.learn(EPISODE_STEPS, evaluate_at_end=False)
+            times.append(time.perf_counter() - t0)
+    finally:
+        agent.close()
     return times
 
 
