@@ -7,15 +7,17 @@ from pathlib import Path
 from stackrl.train.files import read_csv
 
 
-def save_figure(fig, out: Path) -> Path:
-    """Lay out, write (creating the folder) and close a matplotlib figure."""
+def save_figure(fig, out: Path, close: bool = True) -> Path:
+    """Lay out, write (creating the folder) and, unless ``close`` is False (the figure is
+    written again in another format), close a matplotlib figure."""
     import matplotlib.pyplot as plt
 
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
-    plt.close(fig)
+    if close:
+        plt.close(fig)
     return out
 
 

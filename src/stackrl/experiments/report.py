@@ -171,13 +171,13 @@ def plot_sweep(root: Path, out: Path) -> list[Path]:
             target.grid(alpha=0.3)
         ax.legend(fontsize=8)
         for ext in ("png", "svg"):
-            paths.append(_save(fig, out / f"{env}.{ext}", close=ext == "svg"))
+            paths.append(save_figure(fig, out / f"{env}.{ext}", close=ext == "svg"))
         paths.extend(_plot_diagnostics(data[env], env, out, colors))
     for k in range(len(envs), rows_n * cols):
         axes[k // cols][k % cols].axis("off")
     axes[0][0].legend(fontsize=7)
     for ext in ("png", "svg"):
-        paths.append(_save(overview, out / f"all_envs.{ext}", close=ext == "svg"))
+        paths.append(save_figure(overview, out / f"all_envs.{ext}", close=ext == "svg"))
     return paths
 
 
@@ -187,15 +187,6 @@ def _steps_axis(ax) -> None:
 
     ax.set_xlabel("environment steps")
     ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:g}k" if x else "0"))
-
-
-def _save(fig, path: Path, close: bool) -> Path:
-    if close:
-        return save_figure(fig, path)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    return path
 
 
 def _plot_diagnostics(algos: dict[str, list[Run]], env: str, out: Path, colors) -> list[Path]:
@@ -232,7 +223,8 @@ def _plot_diagnostics(algos: dict[str, list[Run]], env: str, out: Path, colors) 
     axes[0].legend(fontsize=7)
     fig.suptitle(f"{env}: diagnostics, mean over seeds")
     return [
-        _save(fig, out / f"{env}_diagnostics.{ext}", close=ext == "svg") for ext in ("png", "svg")
+        save_figure(fig, out / f"{env}_diagnostics.{ext}", close=ext == "svg")
+        for ext in ("png", "svg")
     ]
 
 
