@@ -34,6 +34,7 @@ def batches(rng, lead):
         rng.normal(size=shape).astype(np.float32),
         rng.normal(size=(*shape, OBS_DIM)).astype(np.float32),
         np.zeros(shape, np.float32),
+        rng.normal(size=(*shape, ACT_DIM)).astype(np.float32),  # TD3's target noise
     )
 
 

@@ -60,6 +60,7 @@ def prepare(spec: str, size: str, burst: int, batch_size=None, hidden=None):
         rng.normal(size=shape).astype(np.float32),
         rng.normal(size=(*shape, OBS_DIM)).astype(np.float32),
         np.zeros(shape, np.float32),
+        rng.normal(size=(*shape, learner.noise_dim)).astype(np.float32),
     )
 
     def run() -> float:

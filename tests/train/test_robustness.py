@@ -16,8 +16,8 @@ def poison_next_bursts(agent, count):
     real = agent.buffer.sample
     left = [count]
 
-    def sample(rng, shape):
-        batch = real(rng, shape)
+    def sample(rng, shape, noise_dim=0):
+        batch = real(rng, shape, noise_dim)
         if left[0] > 0:
             left[0] -= 1
             batch = batch._replace(rew=np.full_like(batch.rew, np.nan))

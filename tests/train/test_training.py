@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 import pytest
@@ -42,7 +43,9 @@ def test_act_identical_after_save_and_load(tmp_path):
     agent.save(tmp_path / "agent.pkl")
     loaded = stackrl.load(tmp_path / "agent.pkl")
     np.testing.assert_array_equal(loaded.act(obs), before)
-    np.testing.assert_array_equal(loaded.act(obs[0]), before[0])
+    # One observation against one observation: BLAS may round a 1-row product differently
+    # from row 0 of a 32-row one.
+    np.testing.assert_array_equal(loaded.act(obs[0]), agent.act(obs[0]))
     assert loaded.cfg == agent.cfg
 
 
@@ -68,6 +71,34 @@ def test_resume_gives_the_same_run_as_straight(tmp_path, algo):
         for k in ra:
             if k not in NONDETERMINISTIC:
                 assert ra[k] == rb[k], k
+
+
+def test_a_format_1_checkpoint_with_a_prng_key_in_the_state_resumes(tmp_path, monkeypatch):
+    import pickle
+
+    import stackrl.algos.learner as learner_module
+
+    first = fast_agent(seed=2)
+    first.attach(tmp_path / "run")
+    first.learn(1000)
+    path = tmp_path / "run" / "checkpoint" / "state.pkl"
+    snap = pickle.loads(path.read_bytes())
+    # Rewrite it as format 1 wrote it: TrainState had a PRNG key before grad_steps.
+    old = snap["state"]._asdict()
+    grad_steps = old.pop("grad_steps")
+    fields = {**old, "key": np.zeros(2, np.uint32), "grad_steps": grad_steps}
+    legacy = NamedTuple("TrainState", [(f, object) for f in fields])
+    legacy.__module__, legacy.__qualname__ = "stackrl.algos.learner", "TrainState"
+    monkeypatch.setattr(learner_module, "TrainState", legacy)
+    path.write_bytes(pickle.dumps({**snap, "format": 1, "state": legacy(**fields)}))
+    monkeypatch.undo()
+    assert b"stackrl.algos.learner" in path.read_bytes()
+    second = fast_agent(seed=2)
+    second.attach(tmp_path / "run", resume=True)
+    assert second.step == 1000
+    for a, b in zip(leaves(first.state), leaves(second.state), strict=True):
+        np.testing.assert_array_equal(a, b)
+    second.learn(1500)  # and it trains on
 
 
 def test_resume_at_an_episode_boundary_is_exact(tmp_path):
@@ -133,27 +164,23 @@ def test_every_preset_trains_2k_steps_without_nan(tmp_path, algo):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [0])
-def test_td3_standard_solves_inverted_pendulum_within_20k_steps(seed):
-    # The standard preset (256x256, lr 3e-4, batch 256) with a 1000-step random warm-up
-    # instead of 10000, and updates in bursts of 50 (same 1:1 update-to-data ratio).
-    # Seed 0 reaches 1000 at 12k steps; seed 1 did not reach 900 within 20k (best 86.8), so
-    # it is not tested here: see docs/method.md, "Learning checks".
+def test_td3_paper_solves_inverted_pendulum_within_60k_steps():
+    # The paper preset as the MuJoCo sweeps run it (10000 random warm-up steps). Measured
+    # (docs/method.md, "Learning checks"): all 10 seed-runs, 0-4 before and after the target
+    # noise moved to the host, first evaluate >= 900 between 20k and 45k steps.
     agent = stackrl.make(
         "td3",
         env="InvertedPendulum-v5",
-        seed=seed,
-        preset="standard",
-        start_steps=1000,
-        update_every=50,
-        eval_every=2000,
+        seed=0,
+        preset="paper",
+        eval_every=5000,
         eval_episodes=5,
         progress=False,
         tensorboard=False,
     )
     best = -math.inf
-    while agent.step < 20_000 and best < 900:
-        agent.learn(2000)
+    while agent.step < 60_000 and best < 900:
+        agent.learn(5000)
         best = max(best, agent.last_eval[0])
     assert best >= 900, f"best evaluation return {best} after {agent.step} steps"
 

@@ -30,6 +30,8 @@ class Batch(NamedTuple):
     rew: jax.Array
     next_obs: jax.Array
     term: jax.Array  # 1.0 where the episode terminated (not where it was truncated)
+    # Standard normals (..., act_dim) for TD3's target smoothing, or (..., 0) where unused.
+    noise: jax.Array
 
 
 class TrainState(NamedTuple):
@@ -39,7 +41,6 @@ class TrainState(NamedTuple):
     critic_target: PyTree
     actor_opt: PyTree
     critic_opt: PyTree
-    key: jax.Array
     grad_steps: jax.Array  # gradient steps taken so far (for the policy delay)
 
 
@@ -71,13 +72,15 @@ class Learner:
         )
         self.critic = Critic(tuple(cfg.critic_hidden))
         self.n_critics = 2 if cfg.twin_critics else 1
+        # Standard normals each sampled transition carries (Batch.noise): TD3's smoothing.
+        self.noise_dim = self.act_dim if cfg.target_noise > 0 else 0
         self.actor_tx = optax.adam(cfg.actor_lr)
         self.critic_tx = optax.adam(cfg.critic_lr)
         self.burst = jax.jit(self._burst, donate_argnums=(0,))
 
     # -- state ---------------------------------------------------------------------------
     def init(self, key: jax.Array) -> TrainState:
-        k_actor, k_critic, key = jax.random.split(key, 3)
+        k_actor, k_critic = jax.random.split(key)
         obs = jnp.zeros((1, self.obs_dim), jnp.float32)
         act = jnp.zeros((1, self.act_dim), jnp.float32)
         actor = self.actor.init(k_actor, obs)
@@ -92,7 +95,6 @@ class Learner:
             critic_target=jax.tree_util.tree_map(jnp.copy, critic),
             actor_opt=self.actor_tx.init(actor),
             critic_opt=self.critic_tx.init(critic),
-            key=key,
             grad_steps=jnp.zeros((), jnp.int32),
         )
 
@@ -108,13 +110,12 @@ class Learner:
         """Every critic of the ensemble, shape ``(n_critics, B)``."""
         return jax.vmap(self.q, in_axes=(0, None, None))(critic, obs, act)
 
-    def _critic_step(self, state: TrainState, batch: Batch, key: jax.Array):
+    def _critic_step(self, state: TrainState, batch: Batch):
         cfg = self.cfg
         y = td_backup(
             lambda obs: self.pi(state.actor_target, obs),
             lambda obs, act: self.q_all(state.critic_target, obs, act),
             batch,
-            key,
             gamma=cfg.gamma,
             target_noise=cfg.target_noise,
             noise_clip=cfg.noise_clip,
@@ -174,16 +175,7 @@ class Learner:
 
     def _grad_step(self, state: TrainState, batches: Batch):
         """``critic_updates`` critic steps (one batch each), then maybe the actor step."""
-        key, k = jax.random.split(state.key)
-        state = state._replace(key=key)
-        keys = jax.random.split(k, self.cfg.critic_updates)
-
-        def critic_body(s, xs):
-            batch, kk = xs
-            s, (loss, y) = self._critic_step(s, batch, kk)
-            return s, (loss, y)
-
-        state, (losses, ys) = jax.lax.scan(critic_body, state, (batches, keys))
+        state, (losses, ys) = jax.lax.scan(self._critic_step, state, batches)
         obs, y = batches.obs[-1], ys[-1]
         grad_steps = state.grad_steps + 1
         state = state._replace(grad_steps=grad_steps)

@@ -12,7 +12,6 @@ def td_backup(
     target_pi: Callable[[jax.Array], jax.Array],
     target_q_all: Callable[[jax.Array, jax.Array], jax.Array],
     batch,
-    key: jax.Array,
     *,
     gamma: float,
     target_noise: float,
@@ -23,13 +22,20 @@ def td_backup(
     """``y = r + γ (1 - terminated) min_k Q̄_k(s', ã)``, held fixed (stop-gradient).
 
     ``ã = π̄(s')`` for DDPG; with ``target_noise > 0`` (TD3) ``ã = clip(π̄(s') + ε, low, high)``,
-    ``ε = clip(N(0, target_noise), ±noise_clip)`` in units of the action half-range. With one
-    critic the minimum is that critic. A truncated episode is not terminated: it bootstraps.
+    ``ε = clip(target_noise · z, ±noise_clip)`` in units of the action half-range, where ``z =
+    batch.noise`` are standard normals drawn with the batch (on the host: a threefry draw inside
+    the update cost 40% of a TD3 step on CPU). With one critic the minimum is that critic. A
+    truncated episode is not terminated: it bootstraps.
     """
     next_act = target_pi(batch.next_obs)
     if target_noise > 0:
+        if batch.noise.shape != next_act.shape:
+            raise ValueError(
+                f"target_noise > 0 needs batch.noise of the actions' shape {next_act.shape}, "
+                f"got {batch.noise.shape} (sample the batch with noise_dim=act_dim)"
+            )
         half = (high - low) / 2
-        eps = jax.random.normal(key, next_act.shape, next_act.dtype) * target_noise
+        eps = batch.noise.astype(next_act.dtype) * target_noise
         eps = jnp.clip(eps, -noise_clip, noise_clip) * half
         next_act = jnp.clip(next_act + eps, low, high)
     q_next = jnp.min(target_q_all(batch.next_obs, next_act), axis=0)

@@ -11,12 +11,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import pickle
 import platform
 import sys
 import time
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import gymnasium as gym
 import jax
@@ -31,13 +32,14 @@ from stackrl.algos.config import (
     resolve,
     validate,
 )
-from stackrl.algos.learner import METRICS, Learner, summarize
+from stackrl.algos.learner import METRICS, Learner, TrainState, summarize
 from stackrl.core.networks import numpy_actor
 from stackrl.train import envs
 from stackrl.train.buffer import ReplayBuffer
 from stackrl.train.files import CsvLog, atomic_pickle, atomic_write_bytes
 
-CHECKPOINT_FORMAT = 1
+# 2: TrainState lost its PRNG key (TD3's target noise comes with the batch). Format 1 is read.
+CHECKPOINT_FORMAT = 2
 # Means of the learner's per-update metrics (METRICS less the actor_updated flag).
 _MEANED = [m for m in METRICS if m != "actor_updated"]
 PROGRESS_COLUMNS = [
@@ -360,7 +362,7 @@ class Agent:
 
     def _update(self, grad_shape: tuple[int, int, int]) -> bool:
         """One update burst; True if it diverged and the run was rolled back."""
-        batches = self.buffer.sample(self.rng, grad_shape)
+        batches = self.buffer.sample(self.rng, grad_shape, self.learner.noise_dim)
         if self.obs_norm.enabled:  # the buffer keeps raw observations
             norm = self.obs_norm
             batches = batches._replace(obs=norm(batches.obs), next_obs=norm(batches.next_obs))
@@ -590,18 +592,52 @@ def _divergence(summary: dict[str, float], params_finite: bool) -> str | None:
     return None
 
 
-def _read_snapshot(path: Path) -> dict[str, Any]:
-    import pickle
+class _TrainStateV1(NamedTuple):
+    """TrainState as checkpoint format 1 pickled it (with a PRNG key, now unused)."""
 
+    actor: Any
+    critic: Any
+    actor_target: Any
+    critic_target: Any
+    actor_opt: Any
+    critic_opt: Any
+    key: Any
+    grad_steps: Any
+
+
+class _AnyTrainState:
+    """What a pickled TrainState unpickles as: this version's, or format 1's (8 fields)."""
+
+    def __new__(cls, *fields):
+        return (_TrainStateV1 if len(fields) == len(_TrainStateV1._fields) else TrainState)(*fields)
+
+
+class _Unpickler(pickle.Unpickler):
+    def find_class(self, module: str, name: str):
+        if (module, name) == ("stackrl.algos.learner", "TrainState"):
+            return _AnyTrainState
+        return super().find_class(module, name)
+
+
+def _read_snapshot(path: Path) -> dict[str, Any]:
     try:
         with open(path, "rb") as f:
-            snap = pickle.load(f)
+            snap = _Unpickler(f).load()
     except FileNotFoundError:
         raise ConfigError(f"no saved agent at {path}") from None
     except Exception as exc:
         raise ConfigError(f"{path} is not a stackrl checkpoint ({type(exc).__name__})") from None
+    if isinstance(snap, dict) and snap.get("format") == 1:
+        old = snap["state"]
+        if isinstance(old, _TrainStateV1):
+            fields = old._asdict()
+            fields.pop("key")
+            snap["state"] = TrainState(**fields)
+        snap["format"] = CHECKPOINT_FORMAT
     if not isinstance(snap, dict) or snap.get("format") != CHECKPOINT_FORMAT:
-        raise ConfigError(f"{path} is not a stackrl checkpoint of format {CHECKPOINT_FORMAT}")
+        raise ConfigError(
+            f"{path} is not a stackrl checkpoint of format {CHECKPOINT_FORMAT} (or 1)"
+        )
     return snap
 
 

@@ -31,11 +31,13 @@ class ReplayBuffer:
         self.ptr = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
-    def sample(self, rng: np.random.Generator, shape: tuple[int, ...]) -> Batch:
-        """A batch whose leading axes are ``shape`` (e.g. ``(G, C, B)``)."""
+    def sample(self, rng: np.random.Generator, shape: tuple[int, ...], noise_dim: int = 0) -> Batch:
+        """A batch whose leading axes are ``shape`` (e.g. ``(G, C, B)``), with ``noise_dim``
+        standard normals per transition (TD3's target smoothing; 0 for none)."""
         idx = rng.integers(0, self.size, size=shape)
+        noise = rng.standard_normal((*shape, noise_dim), dtype=np.float32)
         return Batch(
-            self.obs[idx], self.act[idx], self.rew[idx], self.next_obs[idx], self.term[idx]
+            self.obs[idx], self.act[idx], self.rew[idx], self.next_obs[idx], self.term[idx], noise
         )
 
     _FIELDS = ("obs", "act", "rew", "next_obs", "term")
