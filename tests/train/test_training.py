@@ -135,6 +135,16 @@ def test_truncation_bootstraps_termination_does_not():
     assert agent.buffer.term[: agent.buffer.size].sum() == agent.episodes
 
 
+def test_target_noise_with_several_critic_updates_per_step_has_the_right_shapes(tmp_path):
+    # Batches are (G, C, B, ...): each of the C critic updates gets its own (B, act_dim) noise.
+    agent = fast_agent("td3", seed=0, critic_updates=3)
+    agent.learn(1000)
+    sample = agent.buffer.sample(agent.rng, (50, 3, 100), agent.learner.noise_dim)
+    assert sample.noise.shape == (50, 3, 100, agent.learner.act_dim)
+    assert agent.state.grad_steps == 11 * 50  # bursts at steps 500, 550, ..., 1000
+    assert np.all(np.isfinite(leaves(agent.state.critic)[0]))
+
+
 @pytest.mark.parametrize("algo", list(ALGOS))
 def test_every_preset_trains_2k_steps_without_nan(tmp_path, algo):
     agent = fast_agent(algo, seed=0, start_steps=1000, update_after=1000, eval_every=2000)

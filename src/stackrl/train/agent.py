@@ -609,7 +609,10 @@ class _AnyTrainState:
     """What a pickled TrainState unpickles as: this version's, or format 1's (8 fields)."""
 
     def __new__(cls, *fields):
-        return (_TrainStateV1 if len(fields) == len(_TrainStateV1._fields) else TrainState)(*fields)
+        # This version's TrainState first: a format-1 state is recognised by its field count
+        # only when that differs from today's (it does: 8 against 7).
+        current = len(fields) == len(TrainState._fields)
+        return (TrainState if current else _TrainStateV1)(*fields)
 
 
 class _Unpickler(pickle.Unpickler):
