@@ -94,6 +94,23 @@ def test_table_final_best_iqm_and_incomplete(sweep):
     assert "| EnvA-v0 | fstd3 | -0.9 | 2 | 0.25 | 0.25 |" in diag
 
 
+def test_an_ablation_run_on_fewer_environments_gets_its_own_iqm_table(sweep):
+    for seed, final in enumerate([25, 30, 20]):  # EnvA only: (final - 0) / 100
+        write_run(sweep / "EnvA-v0" / "ablation" / f"seed-{seed}", final)
+    table = table_sweep(sweep, reps=200)
+    parts = table.split("### Aggregate IQM")[1:]
+    assert len(parts) == 2
+    main_part, ablation_part = parts
+    # The main table still aggregates over both environments, without the ablation.
+    assert "2 environments x 3 seeds" in main_part and "| ablation |" not in main_part
+    assert "Environments in this IQM: EnvA-v0, EnvB-v0" in main_part
+    assert "1 environments x 3 seeds" in ablation_part
+    assert "Environments in this IQM: EnvA-v0\n" in ablation_part + "\n"
+    iqm = dict(re.findall(r"\| (\w+) \| ([\d.]+) \| \[", ablation_part.split("###")[0]))
+    assert set(iqm) == {"td3", "ablation"}  # the baseline is in every table
+    assert float(iqm["ablation"]) == pytest.approx(0.25, abs=1e-9)
+
+
 def test_table_and_plot_from_the_cli(sweep, tmp_path, capsys):
     out = tmp_path / "tables.md"
     assert main(["table", str(sweep), "--reps", "200", "--out", str(out)]) == 0

@@ -12,7 +12,9 @@ evaluation is the mean over the run's evaluation episodes. The aggregate IQM (rl
 stratified bootstrap) uses scores normalized per environment by TD3:
 ``(R - R_random) / (R_TD3 - R_random)`` with ``R_TD3`` TD3's mean final return and
 ``R_random`` a uniform-random policy's mean return over 10 episodes (DIR/random_returns.csv,
-written by :func:`random_returns` when missing), so 0 is random and 1 is TD3.
+written by :func:`random_returns` when missing), so 0 is random and 1 is TD3. Each algorithm is
+aggregated over every environment where it and TD3 have complete runs; algorithms run on the
+same environments share one IQM table.
 """
 
 from __future__ import annotations
@@ -367,35 +369,45 @@ def _diagnostics_section(complete: dict[str, dict[str, list[Run]]]) -> list[str]
 
 
 def _iqm_section(root, complete, algos, reps, baseline) -> list[str]:
-    envs = [e for e in sorted(complete) if baseline in complete[e]]
-    envs = [e for e in envs if all(a in complete[e] for a in algos)]
-    if not envs:
-        return [f"No environment has complete runs of every algorithm and of {baseline}: no IQM."]
-    n = min(len(complete[e][a]) for e in envs for a in algos)
-    rand = load_random_returns(root, envs)
-    scores = {}
+    """One IQM table per set of environments: every algorithm is aggregated over all the
+    environments where it and ``baseline`` have complete runs, and algorithms with the same
+    set share a table (the main algorithms on every environment, ablations on fewer)."""
+    with_base = [e for e in sorted(complete) if baseline in complete[e]]
+    groups: dict[tuple[str, ...], list[str]] = {}
     for algo in algos:
-        cols = []
-        for env in envs:
-            ref = np.mean([run_scores(r)[0] for r in complete[env][baseline]])
-            denom = ref - rand[env]
-            vals = np.array([run_scores(r)[0] for r in complete[env][algo][:n]])
-            cols.append((vals - rand[env]) / (denom if abs(denom) > 1e-9 else 1e-9))
-        scores[algo] = np.stack(cols, axis=1)  # (runs, tasks)
-    point, interval = _iqm(scores, reps)
-    lines = [
-        f"### Aggregate IQM of final return, normalized by {baseline} "
-        f"(0 = random policy, 1 = {baseline}); {len(envs)} environments x {n} seeds, "
-        "stratified bootstrap 95% CI",
-        "",
-        "| algorithm | IQM | 95% CI |",
-        "|---|---|---|",
-    ]
-    for algo in algos:
-        lo, hi = interval[algo]
-        lines.append(f"| {algo} | {point[algo]:.3f} | [{lo:.3f}, {hi:.3f}] |")
-    lines += ["", "Environments in the IQM: " + ", ".join(envs)]
-    return lines
+        envs = tuple(e for e in with_base if algo in complete[e])
+        if envs:
+            groups.setdefault(envs, []).append(algo)
+    if not groups:
+        return [f"No environment has complete runs of {baseline}: no IQM."]
+    rand = load_random_returns(root, with_base)
+    lines: list[str] = []
+    for envs, members in sorted(groups.items(), key=lambda kv: (-len(kv[0]), kv[0])):
+        members = list(dict.fromkeys([baseline, *members]))  # the baseline in every table
+        n = min(len(complete[e][a]) for e in envs for a in members)
+        scores = {}
+        for algo in members:
+            cols = []
+            for env in envs:
+                ref = np.mean([run_scores(r)[0] for r in complete[env][baseline]])
+                denom = ref - rand[env]
+                vals = np.array([run_scores(r)[0] for r in complete[env][algo][:n]])
+                cols.append((vals - rand[env]) / (denom if abs(denom) > 1e-9 else 1e-9))
+            scores[algo] = np.stack(cols, axis=1)  # (runs, tasks)
+        point, interval = _iqm(scores, reps)
+        lines += [
+            f"### Aggregate IQM of final return, normalized by {baseline} "
+            f"(0 = random policy, 1 = {baseline}); {len(envs)} environments x {n} seeds, "
+            "stratified bootstrap 95% CI",
+            "",
+            "| algorithm | IQM | 95% CI |",
+            "|---|---|---|",
+        ]
+        for algo in members:
+            lo, hi = interval[algo]
+            lines.append(f"| {algo} | {point[algo]:.3f} | [{lo:.3f}, {hi:.3f}] |")
+        lines += ["", "Environments in this IQM: " + ", ".join(envs), ""]
+    return lines[:-1]
 
 
 def _iqm(scores: dict[str, np.ndarray], reps: int):
