@@ -111,6 +111,35 @@ def test_an_ablation_run_on_fewer_environments_gets_its_own_iqm_table(sweep):
     assert float(iqm["ablation"]) == pytest.approx(0.25, abs=1e-9)
 
 
+def test_runs_that_diverged_before_their_first_evaluation_are_listed_not_dropped(sweep, tmp_path):
+    for seed in range(2):  # EnvA "early": both seeds NaN at step 3400, no evaluation row
+        run = sweep / "EnvA-v0" / "early" / f"seed-{seed}"
+        write_run(run, 0.0, steps=[])
+        (run.parent / f"seed-{seed}.log").write_text(
+            "stackrl train: training diverged at step 3400: a parameter is NaN or Inf\n"
+        )
+    # One td3 seed of EnvB did too: its cell says so beside the scored seeds.
+    write_run(sweep / "EnvB-v0" / "td3" / "seed-9", 0.0, steps=[])
+    (sweep / "EnvB-v0" / "td3" / "seed-9.log").write_text(
+        "stackrl train: training diverged at step 900: the critic loss is nan\n"
+    )
+    # A run that just started (no evaluation, no divergence) is still not shown.
+    write_run(sweep / "EnvA-v0" / "started" / "seed-0", 0.0, steps=[])
+    table = table_sweep(sweep, reps=100)
+    assert (
+        cell(table, "### Final", "EnvA-v0", "early") == "none scored: 2 diverged before evaluating"
+    )
+    assert "1 more diverged before evaluating" in cell(table, "### Final", "EnvB-v0", "td3")
+    assert "started" not in table
+    tail = table.split("Diverged before their first evaluation")[1]
+    assert "EnvA-v0/early/seed-0 (training diverged at step 3400)" in tail
+    assert "EnvB-v0/td3/seed-9 (training diverged at step 900)" in tail
+    # Plots skip what has no evaluation instead of failing.
+    from stackrl.experiments.report import plot_sweep
+
+    assert plot_sweep(sweep, tmp_path / "plots")
+
+
 def test_table_and_plot_from_the_cli(sweep, tmp_path, capsys):
     out = tmp_path / "tables.md"
     assert main(["table", str(sweep), "--reps", "200", "--out", str(out)]) == 0

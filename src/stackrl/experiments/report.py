@@ -66,8 +66,6 @@ def load_sweep(root: Path) -> dict[str, dict[str, list[Run]]]:
             continue
         algo, env = run_dir.parent.name, run_dir.parent.parent.name
         rows = read_csv(progress)
-        if not rows:
-            continue
         diag = run_dir / "diagnostics.csv"
         run = Run(env, algo, int(match.group(1)), rows, read_csv(diag) if diag.exists() else [])
         log = run_dir.parent / f"{run_dir.name}.log"
@@ -75,6 +73,9 @@ def load_sweep(root: Path) -> dict[str, dict[str, list[Run]]]:
             # The last word of the log: a rollback message means it recovered.
             said = re.findall(r"training diverged at step \d+[^\n]*", log.read_text())
             run.diverged = said[-1] if said and "rolled back" not in said[-1] else ""
+        if not rows and not run.diverged:
+            continue  # just started: nothing to show yet
+        # Kept without evaluations when it diverged before its first: tables say so.
         out.setdefault(env, {}).setdefault(algo, []).append(run)
     if not out:
         raise ConfigError(
@@ -162,7 +163,9 @@ def plot_sweep(root: Path, out: Path) -> list[Path]:
         fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
         for target in (ax, axes[k // cols][k % cols]):
             for algo in _algo_order(data[env]):
-                runs = data[env][algo]
+                runs = [r for r in data[env][algo] if r.progress]
+                if not runs:  # every seed diverged before its first evaluation
+                    continue
                 steps, mean, lo, hi, count = curve(runs)
                 label = f"{algo} (n={count.max()})"
                 target.plot(steps, mean, color=colors[algo], label=label, lw=1.4)
@@ -282,12 +285,15 @@ def table_sweep(
     lines: list[str] = []
     complete: dict[str, dict[str, list[Run]]] = {}
     incomplete: list[str] = []
+    unscored: dict[tuple[str, str], list[Run]] = {}  # diverged before any evaluation
     for env in sorted(data):
         budget = steps or max(r.last_step for runs in data[env].values() for r in runs)
         for algo in _algo_order(data[env]):
             done = []
             for r in data[env][algo]:
-                if r.last_step >= budget or r.diverged:
+                if r.diverged and not any(row["step"] <= budget for row in r.progress):
+                    unscored.setdefault((env, algo), []).append(r)
+                elif r.last_step >= budget or r.diverged:
                     # Scored on its evaluations up to the budget; a diverged run on its last
                     # evaluation before it diverged (it counts, so instability is not hidden).
                     rows = [row for row in r.progress if row["step"] <= budget]
@@ -296,9 +302,9 @@ def table_sweep(
                     incomplete.append(f"{env}/{algo}/seed-{r.seed} ({r.last_step}/{budget})")
             if done:
                 complete.setdefault(env, {})[algo] = done
-    if not complete:
+    if not complete and not unscored:
         raise ConfigError(f"{root}: no run reached its budget yet; nothing to tabulate")
-    algos = _algo_order({a for e in complete.values() for a in e})
+    algos = _algo_order({a for e in complete.values() for a in e} | {a for _, a in unscored})
     for kind, index in (("Final", 0), ("Best", 1)):
         lines += [
             f"### {kind} evaluation return (mean ± sample std over seeds [95% bootstrap CI of "
@@ -307,12 +313,15 @@ def table_sweep(
             "| environment | " + " | ".join(algos) + " |",
             "|---|" + "---|" * len(algos),
         ]
-        for env in sorted(complete):
+        for env in sorted({*complete, *(e for e, _ in unscored)}):
             cells, means = [], {}
             for algo in algos:
-                runs = complete[env].get(algo, [])
+                runs = complete.get(env, {}).get(algo, [])
+                early = len(unscored.get((env, algo), []))
                 if not runs:
-                    cells.append("–")
+                    cells.append(
+                        f"none scored: {early} diverged before evaluating" if early else "–"
+                    )
                     continue
                 vals = np.array([run_scores(r)[index] for r in runs])
                 means[algo] = vals.mean()
@@ -322,6 +331,7 @@ def table_sweep(
                     f"{vals.mean():.1f} ± {vals.std(ddof=1) if len(vals) > 1 else 0.0:.1f} "
                     f"[{lo:.1f}, {hi:.1f}] n={len(vals)}"
                     + (f", {diverged} diverged" if diverged else "")
+                    + (f", {early} more diverged before evaluating" if early else "")
                 )
             top = max(means.values()) if means else math.nan
             cells = [  # every algorithm tied with the best mean is bold
@@ -335,6 +345,15 @@ def table_sweep(
     if incomplete:
         lines += ["", "Incomplete runs (interrupted; left out; last evaluation step / budget): "]
         lines += [", ".join(incomplete)]
+    if unscored:
+        lines += ["", "Diverged before their first evaluation (not scored; where they stopped): "]
+        lines += [
+            ", ".join(
+                f"{env}/{algo}/seed-{r.seed} ({r.diverged.split(':')[0]})"
+                for (env, algo), runs in sorted(unscored.items())
+                for r in runs
+            )
+        ]
     return "\n".join(lines) + "\n"
 
 
