@@ -140,6 +140,14 @@ def test_runs_that_diverged_before_their_first_evaluation_are_listed_not_dropped
     assert plot_sweep(sweep, tmp_path / "plots")
 
 
+def test_twelve_algorithms_get_twelve_distinct_colours():
+    from stackrl.experiments.report import algo_colors
+
+    for n in (3, 10, 12, 20):
+        colors = algo_colors([f"a{i}" for i in range(n)])
+        assert len({str(c) for c in colors.values()}) == n
+
+
 def test_table_and_plot_from_the_cli(sweep, tmp_path, capsys):
     out = tmp_path / "tables.md"
     assert main(["table", str(sweep), "--reps", "200", "--out", str(out)]) == 0

@@ -156,9 +156,7 @@ def plot_sweep(root: Path, out: Path) -> list[Path]:
     overview, axes = plt.subplots(
         rows_n, cols, figsize=(4.3 * cols, 3.4 * rows_n), dpi=110, squeeze=False
     )
-    colors = {
-        a: f"C{i % 10}" for i, a in enumerate(_algo_order({a for e in data.values() for a in e}))
-    }
+    colors = algo_colors(_algo_order({a for e in data.values() for a in e}))
     for k, env in enumerate(envs):
         fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
         for target in (ax, axes[k // cols][k % cols]):
@@ -180,10 +178,19 @@ def plot_sweep(root: Path, out: Path) -> list[Path]:
         paths.extend(_plot_diagnostics(data[env], env, out, colors))
     for k in range(len(envs), rows_n * cols):
         axes[k // cols][k % cols].axis("off")
-    axes[0][0].legend(fontsize=7)
+    widest = max(range(len(envs)), key=lambda k: len(data[envs[k]]))  # the fullest legend
+    axes[widest // cols][widest % cols].legend(fontsize=7)
     for ext in ("png", "svg"):
         paths.append(save_figure(overview, out / f"all_envs.{ext}", close=ext == "svg"))
     return paths
+
+
+def algo_colors(algos: list[str]) -> dict:
+    """One colour per algorithm: the ten default colours, or tab20's twenty beyond ten."""
+    import matplotlib.pyplot as plt
+
+    palette = [f"C{i}" for i in range(10)] if len(algos) <= 10 else plt.get_cmap("tab20").colors
+    return {a: palette[i % len(palette)] for i, a in enumerate(algos)}
 
 
 def _steps_axis(ax) -> None:
