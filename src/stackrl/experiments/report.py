@@ -407,6 +407,12 @@ def _iqm_section(root, complete, algos, reps, baseline) -> list[str]:
     if not groups:
         return [f"No environment has complete runs of {baseline}: no IQM."]
     rand = load_random_returns(root, with_base)
+    # Per environment: (R_random, R_baseline - R_random), the normalization of every table.
+    norm = {}
+    for env in with_base:
+        ref = np.mean([run_scores(r)[0] for r in complete[env][baseline]])
+        denom = ref - rand[env]
+        norm[env] = (rand[env], denom if abs(denom) > 1e-9 else 1e-9)
     lines: list[str] = []
     for envs, members in sorted(groups.items(), key=lambda kv: (-len(kv[0]), kv[0])):
         members = list(dict.fromkeys([baseline, *members]))  # the baseline in every table
@@ -415,10 +421,9 @@ def _iqm_section(root, complete, algos, reps, baseline) -> list[str]:
         for algo in members:
             cols = []
             for env in envs:
-                ref = np.mean([run_scores(r)[0] for r in complete[env][baseline]])
-                denom = ref - rand[env]
+                zero, unit = norm[env]
                 vals = np.array([run_scores(r)[0] for r in complete[env][algo][:n]])
-                cols.append((vals - rand[env]) / (denom if abs(denom) > 1e-9 else 1e-9))
+                cols.append((vals - zero) / unit)
             scores[algo] = np.stack(cols, axis=1)  # (runs, tasks)
         point, interval = _iqm(scores, reps)
         lines += [
