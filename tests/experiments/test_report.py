@@ -140,6 +140,15 @@ def test_runs_that_diverged_before_their_first_evaluation_are_listed_not_dropped
     assert plot_sweep(sweep, tmp_path / "plots")
 
 
+def test_the_table_is_the_same_every_time_and_leaves_numpy_global_state_alone(sweep):
+    np.random.seed(123)
+    before = np.random.get_state()[1].copy()
+    first = table_sweep(sweep, reps=300)
+    np.testing.assert_array_equal(np.random.get_state()[1], before)
+    np.random.seed(7)  # another global state must not change the intervals
+    assert table_sweep(sweep, reps=300) == first
+
+
 def test_twelve_algorithms_get_twelve_distinct_colours():
     from stackrl.experiments.report import algo_colors
 

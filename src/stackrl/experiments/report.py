@@ -453,9 +453,16 @@ def _iqm(scores: dict[str, np.ndarray], reps: int):
     def aggregate(x):
         return np.array([metrics.aggregate_iqm(x)])
 
-    point, interval = rly.get_interval_estimates(
-        scores, aggregate, reps=reps, random_state=np.random.RandomState(0)
-    )
+    # rliable 1.2's StratifiedBootstrap ignores random_state and resamples with the global
+    # np.random, so the intervals changed from run to run: seed it here, then put it back.
+    saved = np.random.get_state()
+    np.random.seed(0)
+    try:
+        point, interval = rly.get_interval_estimates(
+            scores, aggregate, reps=reps, random_state=np.random.RandomState(0)
+        )
+    finally:
+        np.random.set_state(saved)
     return (
         {a: float(v[0]) for a, v in point.items()},
         {a: (float(v[0, 0]), float(v[1, 0])) for a, v in interval.items()},
