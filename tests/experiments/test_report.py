@@ -102,9 +102,9 @@ def test_an_ablation_run_on_fewer_environments_gets_its_own_iqm_table(sweep):
     assert len(parts) == 2
     main_part, ablation_part = parts
     # The main table still aggregates over both environments, without the ablation.
-    assert "2 environments x 3 seeds" in main_part and "| ablation |" not in main_part
+    assert "2 environments," in main_part and "| ablation |" not in main_part
     assert "Environments in this IQM: EnvA-v0, EnvB-v0" in main_part
-    assert "1 environments x 3 seeds" in ablation_part
+    assert "1 environments," in ablation_part
     assert "Environments in this IQM: EnvA-v0\n" in ablation_part + "\n"
     iqm = dict(re.findall(r"\| (\w+) \| ([\d.]+) \| \[", ablation_part.split("###")[0]))
     assert set(iqm) == {"td3", "ablation"}  # the baseline is in every table
@@ -196,3 +196,23 @@ def test_load_sweep_and_bootstrap(sweep):
     lo, hi = bootstrap_ci(np.array([1.0, 2.0, 3.0, 4.0]))
     assert 1.0 <= lo < 2.5 < hi <= 4.0
     assert bootstrap_ci(np.array([5.0])) == (5.0, 5.0)
+
+
+def test_an_algorithm_with_fewer_scored_seeds_does_not_cut_the_others_in_its_iqm_table(sweep):
+    # "thin" has 3 seeds on EnvA but only seed 0 scored on EnvB: it is aggregated over its
+    # 1 seed; td3, fstd3 and ddpg keep all 3 (before, every row was cut to 1 seed).
+    for seed, final in enumerate([50, 60, 40]):
+        write_run(sweep / "EnvA-v0" / "thin" / f"seed-{seed}", final)
+    write_run(sweep / "EnvB-v0" / "thin" / "seed-0", -30)
+    part = table_sweep(sweep, reps=200).split("### Aggregate IQM")[1].split("###")[0]
+    rows = {
+        m[0]: (float(m[1]), m[2])
+        for m in re.findall(r"\| (\w+) \| ([-\d.]+) \| \[[^]]+\] \| ([^|]+) \|", part)
+    }
+    # td3 has a 4th, diverged seed on EnvB (seed-8): its lowest 3 seeds are used.
+    assert rows["td3"][1].strip() == "3 (its lowest; 3-4 scored)"
+    assert rows["fstd3"][1].strip() == "3"
+    assert rows["thin"][1].strip() == "1 (its lowest; 1-3 scored)"
+    assert rows["fstd3"][0] == pytest.approx(0.5, abs=1e-9)
+    # thin's seed 0: EnvA 50/100 = 0.5, EnvB (-30 + 50)/40 = 0.5.
+    assert rows["thin"][0] == pytest.approx(0.5, abs=1e-9)

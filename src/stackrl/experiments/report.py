@@ -416,27 +416,35 @@ def _iqm_section(root, complete, algos, reps, baseline) -> list[str]:
     lines: list[str] = []
     for envs, members in sorted(groups.items(), key=lambda kv: (-len(kv[0]), kv[0])):
         members = list(dict.fromkeys([baseline, *members]))  # the baseline in every table
-        n = min(len(complete[e][a]) for e in envs for a in members)
+        # rliable wants a (runs, tasks) matrix per algorithm, but each algorithm is
+        # bootstrapped on its own: an algorithm with fewer scored seeds somewhere uses its
+        # lowest seeds up to that count, and the others keep all of theirs.
+        seeds = {a: min(len(complete[e][a]) for e in envs) for a in members}
         scores = {}
         for algo in members:
             cols = []
             for env in envs:
                 zero, unit = norm[env]
-                vals = np.array([run_scores(r)[0] for r in complete[env][algo][:n]])
+                runs = complete[env][algo][: seeds[algo]]
+                vals = np.array([run_scores(r)[0] for r in runs])
                 cols.append((vals - zero) / unit)
             scores[algo] = np.stack(cols, axis=1)  # (runs, tasks)
         point, interval = _iqm(scores, reps)
         lines += [
             f"### Aggregate IQM of final return, normalized by {baseline} "
-            f"(0 = random policy, 1 = {baseline}); {len(envs)} environments x {n} seeds, "
-            "stratified bootstrap 95% CI",
+            f"(0 = random policy, 1 = {baseline}); {len(envs)} environments, "
+            "stratified bootstrap 95% CI; seeds = scored seeds per environment",
             "",
-            "| algorithm | IQM | 95% CI |",
-            "|---|---|---|",
+            "| algorithm | IQM | 95% CI | seeds |",
+            "|---|---|---|---|",
         ]
         for algo in members:
             lo, hi = interval[algo]
-            lines.append(f"| {algo} | {point[algo]:.3f} | [{lo:.3f}, {hi:.3f}] |")
+            counts = {len(complete[e][algo]) for e in envs}
+            note = "" if len(counts) == 1 else f" (its lowest; {min(counts)}-{max(counts)} scored)"
+            lines.append(
+                f"| {algo} | {point[algo]:.3f} | [{lo:.3f}, {hi:.3f}] | {seeds[algo]}{note} |"
+            )
         lines += ["", "Environments in this IQM: " + ", ".join(envs), ""]
     return lines[:-1]
 
