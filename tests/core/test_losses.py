@@ -68,3 +68,40 @@ def test_without_target_noise_the_batch_noise_is_ignored_and_may_be_empty():
 def test_target_noise_without_matching_batch_noise_is_refused():
     with pytest.raises(ValueError, match="batch.noise of the actions' shape"):
         backup(batch(np.zeros((B, 0), np.float32)), 0.2)
+
+
+def _cos(d, g):
+    import jax.numpy as jnp
+
+    from stackrl.algos.learner import cosine, norm
+
+    d, g = jnp.asarray(d, jnp.float32), jnp.asarray(g, jnp.float32)
+    return float(cosine(d, g, norm(d), norm(g)))
+
+
+def test_cosine_of_tiny_parallel_vectors_is_one_and_of_a_zero_vector_undefined():
+    g = np.array([3e-20, -4e-20, 1e-20])  # a saturated actor's DPG gradient
+    assert _cos(g, g) == pytest.approx(1.0, abs=1e-6)  # |d||g| ~ 1e-39 underflowed to 0
+    assert _cos(-2 * g, g) == pytest.approx(-1.0, abs=1e-6)
+    assert _cos([1.0, 0.0], [1.0, 1.0]) == pytest.approx(2**-0.5, abs=1e-6)
+    from stackrl.algos.learner import norm
+
+    assert float(norm(np.float32(g))) == pytest.approx(26**0.5 * 1e-20, rel=1e-5)
+    assert float(norm(np.zeros(3, np.float32))) == 0.0
+    assert np.isnan(_cos([1.0, 2.0], [0.0, 0.0]))
+
+
+def test_summarize_averages_cos_over_the_updates_where_it_is_defined():
+    from stackrl.algos.learner import METRICS, summarize
+
+    n = 4
+    metrics = {name: np.ones(n, np.float32) for name in METRICS}
+    metrics["actor_updated"] = np.array([True, True, True, False])
+    metrics["cos_d_dpg"] = np.array([1.0, np.nan, 0.5, 0.0], np.float32)
+    metrics["d_norm"] = np.array([1.0, 0.0, 3.0, 9.0], np.float32)
+    out = summarize(metrics)
+    assert out["actor_updates"] == 3
+    assert out["cos_d_dpg"] == pytest.approx(0.75)  # (1 + 0.5) / 2: the NaN and the skip left out
+    assert out["d_norm"] == pytest.approx(4 / 3)  # the other metrics still over all 3 updates
+    metrics["cos_d_dpg"][:3] = np.nan
+    assert np.isnan(summarize(metrics)["cos_d_dpg"])

@@ -155,12 +155,12 @@ class Learner:
         q_pi = info.q
         d = jnp.concatenate([x.ravel() for x in jax.tree_util.tree_leaves(direction)])
         g = jnp.concatenate([x.ravel() for x in jax.tree_util.tree_leaves(info.grad_theta_j)])
-        d_norm, g_norm = jnp.linalg.norm(d), jnp.linalg.norm(g)
+        d_norm, g_norm = norm(d), norm(g)
         metrics = dict(
             actor_objective=jnp.mean(q_pi),
             d_norm=d_norm,
             dpg_norm=g_norm,
-            cos_d_dpg=jnp.vdot(d, g) / jnp.maximum(d_norm * g_norm, 1e-30),
+            cos_d_dpg=cosine(d, g, d_norm, g_norm),
             critic_residual=jnp.mean((q_pi - y) ** 2),
             cg_residual=info.cg_residual.astype(jnp.float32),
         )
@@ -214,13 +214,42 @@ class Learner:
         return state, metrics
 
 
+def norm(v):
+    """Euclidean norm scaled by max abs(v) first, so that tiny vectors do not square to 0
+    (XLA on CPU flushes float32 subnormals: the plain norm of 1e-20s is 0)."""
+    scale = jnp.max(jnp.abs(v))
+    safe = jnp.where(scale > 0, scale, 1.0)
+    return jnp.where(scale > 0, safe * jnp.linalg.norm(v / safe), 0.0)
+
+
+def cosine(d, g, d_norm, g_norm):
+    """cos(d, g), NaN where either vector is zero (the angle is undefined there).
+
+    Each vector is scaled to unit length before the dot product: the product of two tiny
+    norms underflows in float32 (a saturated actor's DPG gradient can be 1e-20), and the
+    old ``vdot(d, g) / max(|d| |g|, 1e-30)`` then read 0, which dragged the logged means of
+    DDPG's cos(D, ∇θJ), where D = ∇θJ exactly, down to 0.6."""
+    defined = (d_norm > 0) & (g_norm > 0)
+    unit_d = d / jnp.where(defined, d_norm, 1.0)
+    unit_g = g / jnp.where(defined, g_norm, 1.0)
+    return jnp.where(defined, jnp.clip(jnp.vdot(unit_d, unit_g), -1.0, 1.0), jnp.nan)
+
+
+# Metrics that may be NaN in a single update by definition (not by divergence): averaged
+# over the updates where they are defined.
+_UNDEFINED_ALLOWED = ("cos_d_dpg",)
+
+
 def summarize(metrics: dict[str, np.ndarray]) -> dict[str, float]:
     """Means of a burst's metrics: critic loss over gradient steps, the rest over actor
-    updates only (NaN where the burst had none)."""
+    updates only (NaN where the burst had none; cos(D, ∇θJ) over the updates where it is
+    defined)."""
     updated = np.asarray(metrics["actor_updated"], bool)
     out = {"critic_loss": float(np.mean(metrics["critic_loss"]))}
     out["actor_updates"] = int(updated.sum())
     for name in METRICS[2:]:
         values = np.asarray(metrics[name])[updated]
+        if name in _UNDEFINED_ALLOWED:
+            values = values[~np.isnan(values)]
         out[name] = float(np.mean(values)) if values.size else float("nan")
     return out
