@@ -127,6 +127,36 @@ def cmd_list(args: list[str]) -> int:
     return 0
 
 
+_ENVS_HELP = (
+    "comma-separated environments to include (default: every environment of the sweep), "
+    "e.g. to leave out one whose runs are still going"
+)
+
+
+def _sweeps_and_envs(root, envs_arg: str | None):
+    """``[(sweep, envs or None)]`` for the sweep folder(s) under ``root``: with ``--envs``,
+    each sweep keeps those of the named environments it has, a sweep with none of them is
+    skipped, and a name no sweep has is an error."""
+    from stackrl.experiments.report import find_sweeps, sweep_envs
+
+    sweeps = find_sweeps(root)
+    if envs_arg is None:
+        return [(sweep, None) for sweep in sweeps]
+    wanted = [e.strip() for e in envs_arg.split(",") if e.strip()]
+    if not wanted:
+        raise UsageError(f"--envs={envs_arg!r}: give one or more environment ids, comma-separated")
+    have = {sweep: sweep_envs(sweep) for sweep in sweeps}
+    everywhere = sorted(set().union(*have.values()))
+    missing = [e for e in wanted if e not in everywhere]
+    if missing:
+        raise UsageError(
+            f"--envs: {', '.join(missing)} has no runs under {root}; there are runs of "
+            f"{', '.join(everywhere)}"
+        )
+    picked = [(s, [e for e in wanted if e in have[s]]) for s in sweeps]
+    return [(s, envs) for s, envs in picked if envs]
+
+
 def cmd_plot(args: list[str]) -> int:
     parser = argparse.ArgumentParser(
         prog="stackrl plot",
@@ -138,23 +168,25 @@ def cmd_plot(args: list[str]) -> int:
     parser.add_argument(
         "--out", default=None, help="output folder (default: RUN/plots or SWEEP/plots)"
     )
+    parser.add_argument("--envs", default=None, help=_ENVS_HELP)
     ns = parser.parse_args(args)
     from pathlib import Path
 
     run = Path(ns.run)
     out = None if ns.out is None else Path(ns.out)
     if (run / "progress.csv").exists():
+        if ns.envs is not None:
+            raise UsageError("--envs selects environments of a sweep folder, not of one run")
         from stackrl.experiments.plots import plot_run
 
         paths = plot_run(run, out)
     elif run.is_dir():
-        from stackrl.experiments.report import find_sweeps, plot_sweep
+        from stackrl.experiments.report import plot_sweep
 
-        sweeps = find_sweeps(run)
         paths = []
-        for sweep in sweeps:  # one folder of plots per sweep under --out
+        for sweep, envs in _sweeps_and_envs(run, ns.envs):  # one folder of plots per sweep
             base = out if out is not None else run / "plots"
-            paths += plot_sweep(sweep, base if sweep == run else base / sweep.name)
+            paths += plot_sweep(sweep, base if sweep == run else base / sweep.name, envs)
     else:
         raise UsageError(f"{ns.run}: not a run directory or a sweep folder")
     for path in paths:
@@ -178,6 +210,7 @@ def cmd_table(args: list[str]) -> int:
     parser.add_argument("--baseline", default="td3", help="normalizer of the IQM")
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
     parser.add_argument("--out", default=None, help="also write the Markdown to this file")
+    parser.add_argument("--envs", default=None, help=_ENVS_HELP)
     ns = parser.parse_args(args)
     if ns.steps is not None and ns.steps < 1:
         raise UsageError(f"--steps={ns.steps}: must be an integer >= 1")
@@ -185,11 +218,12 @@ def cmd_table(args: list[str]) -> int:
         raise UsageError(f"--reps={ns.reps}: must be an integer >= 10")
     from pathlib import Path
 
-    from stackrl.experiments.report import find_sweeps, table_sweep
+    from stackrl.experiments.report import table_sweep
     from stackrl.train.files import atomic_write_bytes
 
-    sweeps = find_sweeps(Path(ns.sweep))
-    parts = [table_sweep(sweep, ns.steps, ns.reps, ns.baseline) for sweep in sweeps]
+    selected = _sweeps_and_envs(Path(ns.sweep), ns.envs)
+    sweeps = [sweep for sweep, _ in selected]
+    parts = [table_sweep(sweep, ns.steps, ns.reps, ns.baseline, envs) for sweep, envs in selected]
     if len(sweeps) > 1:
         parts = [f"## {sweep}\n\n{part}" for sweep, part in zip(sweeps, parts, strict=True)]
     text = "\n".join(parts)

@@ -216,3 +216,30 @@ def test_an_algorithm_with_fewer_scored_seeds_does_not_cut_the_others_in_its_iqm
     assert rows["fstd3"][0] == pytest.approx(0.5, abs=1e-9)
     # thin's seed 0: EnvA 50/100 = 0.5, EnvB (-30 + 50)/40 = 0.5.
     assert rows["thin"][0] == pytest.approx(0.5, abs=1e-9)
+
+
+def test_envs_selects_environments_and_a_name_without_runs_is_refused(sweep, tmp_path, capsys):
+    table = table_sweep(sweep, reps=100, envs=["EnvA-v0"])
+    assert "| EnvA-v0 |" in table and "EnvB-v0" not in table
+    assert "1 environments," in table.split("### Aggregate IQM")[1]
+    out = tmp_path / "t.md"
+    assert main(["table", str(sweep), "--envs", "EnvB-v0", "--reps", "50", "--out", str(out)]) == 0
+    assert "| EnvB-v0 |" in out.read_text() and "| EnvA-v0 |" not in out.read_text()
+    # Over a folder of sweeps, each keeps what it has of the names; one with none is skipped.
+    other = sweep.parent / "other"
+    write_run(other / "EnvC-v0" / "td3" / "seed-0", 1.0)
+    (other / "random_returns.csv").write_text("env,random_return\nEnvC-v0,0.0\n")
+    capsys.readouterr()
+    assert main(["table", str(sweep.parent), "--envs", "EnvC-v0,EnvA-v0", "--reps", "50"]) == 0
+    text = capsys.readouterr().out
+    assert "| EnvC-v0 |" in text and "| EnvA-v0 |" in text and "| EnvB-v0 |" not in text
+    plots = main(["plot", str(sweep), "--envs", "EnvA-v0", "--out", str(tmp_path / "p")])
+    assert plots == 0
+    drawn = {p.name for p in (tmp_path / "p").iterdir()}
+    assert "EnvA-v0.png" in drawn and "EnvB-v0.png" not in drawn
+    # A name with no runs: an error that names what is there, and nothing written.
+    written = out.read_text()
+    assert main(["table", str(sweep), "--envs", "Nope-v0", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "Nope-v0 has no runs" in err and "EnvA-v0, EnvB-v0" in err
+    assert out.read_text() == written

@@ -23,6 +23,7 @@ import csv
 import dataclasses
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -53,11 +54,25 @@ class Run:
         return steps, np.array([r["eval_return_mean"] for r in self.progress])
 
 
-def load_sweep(root: Path) -> dict[str, dict[str, list[Run]]]:
-    """``{env: {algo: [Run, ...]}}`` of every DIR/ENV/ALGO/seed-S with a progress.csv."""
+def sweep_envs(root: Path) -> list[str]:
+    """The environments of a sweep folder: its ENV folders holding at least one run."""
+    return sorted({p.parents[2].name for p in Path(root).glob("*/*/seed-*/progress.csv")})
+
+
+def load_sweep(root: Path, envs: Sequence[str] | None = None) -> dict[str, dict[str, list[Run]]]:
+    """``{env: {algo: [Run, ...]}}`` of every DIR/ENV/ALGO/seed-S with a progress.csv; only
+    the environments ``envs`` if given (each must be there)."""
     root = Path(root)
     if not root.is_dir():
         raise ConfigError(f"{root}: not a folder; give a sweep folder (DIR/ENV/ALGO/seed-S)")
+    if envs is not None:
+        have = sweep_envs(root)
+        missing = [e for e in envs if e not in have]
+        if missing:
+            raise ConfigError(
+                f"--envs: {', '.join(missing)} has no runs in {root}; it has "
+                f"{', '.join(have) or 'none'}"
+            )
     out: dict[str, dict[str, list[Run]]] = {}
     for progress in sorted(root.glob("*/*/seed-*/progress.csv")):
         run_dir = progress.parent
@@ -65,6 +80,8 @@ def load_sweep(root: Path) -> dict[str, dict[str, list[Run]]]:
         if match is None:
             continue
         algo, env = run_dir.parent.name, run_dir.parent.parent.name
+        if envs is not None and env not in envs:
+            continue
         rows = read_csv(progress)
         diag = run_dir / "diagnostics.csv"
         run = Run(env, algo, int(match.group(1)), rows, read_csv(diag) if diag.exists() else [])
@@ -139,15 +156,16 @@ def curve(runs: list[Run]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarr
     return steps, mean, ci[:, 0], ci[:, 1], count
 
 
-def plot_sweep(root: Path, out: Path) -> list[Path]:
-    """Per environment: learning curves (mean and 95% bootstrap interval over seeds) and the
-    diagnostics (cos(D, ∇θJ), critic loss), PNG and SVG each; plus one overview PNG/SVG."""
+def plot_sweep(root: Path, out: Path, envs: Sequence[str] | None = None) -> list[Path]:
+    """Per environment (all, or ``envs``): learning curves (mean and 95% bootstrap interval
+    over seeds) and the diagnostics (cos(D, ∇θJ), critic loss), PNG and SVG each; plus one
+    overview PNG/SVG."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    data = load_sweep(root)
+    data = load_sweep(root, envs)
     out = Path(out)
     paths: list[Path] = []
     envs = sorted(data)
@@ -284,11 +302,16 @@ def run_scores(run: Run) -> tuple[float, float]:
 
 
 def table_sweep(
-    root: Path, steps: int | None = None, reps: int = 2000, baseline: str = "td3"
+    root: Path,
+    steps: int | None = None,
+    reps: int = 2000,
+    baseline: str = "td3",
+    envs: Sequence[str] | None = None,
 ) -> str:
     """Markdown: final and best return per (env, algo), mean ± std over complete seeds and the
-    95% bootstrap interval of the mean; then the aggregate IQM normalized by ``baseline``."""
-    data = load_sweep(root)
+    95% bootstrap interval of the mean; then the aggregate IQM normalized by ``baseline``.
+    Only the environments ``envs`` if given."""
+    data = load_sweep(root, envs)
     lines: list[str] = []
     complete: dict[str, dict[str, list[Run]]] = {}
     incomplete: list[str] = []
