@@ -142,7 +142,7 @@ def _sweeps_and_envs(root, envs_arg: str | None):
     sweeps = find_sweeps(root)
     if envs_arg is None:
         return [(sweep, None) for sweep in sweeps]
-    wanted = [e.strip() for e in envs_arg.split(",") if e.strip()]
+    wanted = list(dict.fromkeys(e.strip() for e in envs_arg.split(",") if e.strip()))
     if not wanted:
         raise UsageError(f"--envs={envs_arg!r}: give one or more environment ids, comma-separated")
     have = {sweep: sweep_envs(sweep) for sweep in sweeps}
@@ -150,8 +150,8 @@ def _sweeps_and_envs(root, envs_arg: str | None):
     missing = [e for e in wanted if e not in everywhere]
     if missing:
         raise UsageError(
-            f"--envs: {', '.join(missing)} has no runs under {root}; there are runs of "
-            f"{', '.join(everywhere)}"
+            f"--envs: {', '.join(missing)}: no run with an evaluation yet under {root}; the "
+            f"environments with one are {', '.join(everywhere) or 'none'}"
         )
     picked = [(s, [e for e in wanted if e in have[s]]) for s in sweeps]
     return [(s, envs) for s, envs in picked if envs]
@@ -182,6 +182,12 @@ def cmd_plot(args: list[str]) -> int:
         paths = plot_run(run, out)
     elif run.is_dir():
         from stackrl.experiments.report import plot_sweep
+
+        if ns.envs is not None and out is None:
+            raise UsageError(
+                f"--envs needs --out: the default {run / 'plots'} holds the plots of every "
+                "environment, and the overview would be overwritten with a subset"
+            )
 
         paths = []
         for sweep, envs in _sweeps_and_envs(run, ns.envs):  # one folder of plots per sweep
@@ -224,7 +230,7 @@ def cmd_table(args: list[str]) -> int:
     selected = _sweeps_and_envs(Path(ns.sweep), ns.envs)
     sweeps = [sweep for sweep, _ in selected]
     parts = [table_sweep(sweep, ns.steps, ns.reps, ns.baseline, envs) for sweep, envs in selected]
-    if len(sweeps) > 1:
+    if sweeps != [Path(ns.sweep)]:  # a folder of sweeps: say which each part is
         parts = [f"## {sweep}\n\n{part}" for sweep, part in zip(sweeps, parts, strict=True)]
     text = "\n".join(parts)
     if ns.out is not None:

@@ -88,6 +88,9 @@ def test_cosine_of_tiny_parallel_vectors_is_one_and_of_a_zero_vector_undefined()
 
     assert float(norm(np.float32(g))) == pytest.approx(26**0.5 * 1e-20, rel=1e-5)
     assert float(norm(np.zeros(3, np.float32))) == 0.0
+    # Non-finite entries stay visible to the divergence check.
+    assert np.isnan(float(norm(np.array([1.0, np.nan], np.float32))))
+    assert float(norm(np.array([1.0, -np.inf], np.float32))) == np.inf
     assert np.isnan(_cos([1.0, 2.0], [0.0, 0.0]))
 
 
@@ -102,6 +105,7 @@ def test_summarize_averages_cos_over_the_updates_where_it_is_defined():
     out = summarize(metrics)
     assert out["actor_updates"] == 3
     assert out["cos_d_dpg"] == pytest.approx(0.75)  # (1 + 0.5) / 2: the NaN and the skip left out
+    assert out["cos_d_dpg_updates"] == 2  # its weight in the logged interval means
     assert out["d_norm"] == pytest.approx(4 / 3)  # the other metrics still over all 3 updates
     metrics["cos_d_dpg"][:3] = np.nan
     assert np.isnan(summarize(metrics)["cos_d_dpg"])

@@ -214,6 +214,9 @@ def test_an_algorithm_with_fewer_scored_seeds_does_not_cut_the_others_in_its_iqm
     assert rows["fstd3"][1].strip() == "3"
     assert rows["thin"][1].strip() == "1 (its lowest; 1-3 scored)"
     assert rows["fstd3"][0] == pytest.approx(0.5, abs=1e-9)
+    # ddpg keeps its 3 seeds: IQM of EnvA (2.0, 2.1, 1.9) and EnvB (1.125, 1.1, 1.15) is
+    # 1.54375; cut to seed 0 it would be 1.5625.
+    assert rows["ddpg"][0] == pytest.approx(1.544, abs=1e-3)
     # thin's seed 0: EnvA 50/100 = 0.5, EnvB (-30 + 50)/40 = 0.5.
     assert rows["thin"][0] == pytest.approx(0.5, abs=1e-9)
 
@@ -237,9 +240,19 @@ def test_envs_selects_environments_and_a_name_without_runs_is_refused(sweep, tmp
     assert plots == 0
     drawn = {p.name for p in (tmp_path / "p").iterdir()}
     assert "EnvA-v0.png" in drawn and "EnvB-v0.png" not in drawn
-    # A name with no runs: an error that names what is there, and nothing written.
+    # A name with no runs, or whose only run has no evaluation yet: an error that names what
+    # is there, and nothing written.
+    write_run(sweep / "EnvD-v0" / "td3" / "seed-0", 0.0, steps=[])  # just started
     written = out.read_text()
-    assert main(["table", str(sweep), "--envs", "Nope-v0", "--out", str(out)]) == 2
-    err = capsys.readouterr().err
-    assert "Nope-v0 has no runs" in err and "EnvA-v0, EnvB-v0" in err
+    for envs in ("Nope-v0", "EnvD-v0", "EnvA-v0,EnvD-v0,EnvD-v0"):
+        assert main(["table", str(sweep), "--envs", envs, "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert "no run with an evaluation yet" in err and "EnvA-v0, EnvB-v0" in err
+        assert "EnvD-v0, EnvD-v0" not in err
     assert out.read_text() == written
+    # plot: --envs picks from a sweep, so not for one run, and needs its own --out.
+    assert main(["plot", str(sweep / "EnvA-v0" / "td3" / "seed-0"), "--envs", "EnvA-v0"]) == 2
+    assert "not of one run" in capsys.readouterr().err
+    assert main(["plot", str(sweep), "--envs", "EnvA-v0"]) == 2
+    assert "--envs needs --out" in capsys.readouterr().err
+    assert not (sweep / "plots").exists()

@@ -218,8 +218,10 @@ def norm(v):
     """Euclidean norm scaled by max abs(v) first, so that tiny vectors do not square to 0
     (XLA on CPU flushes float32 subnormals: the plain norm of 1e-20s is 0)."""
     scale = jnp.max(jnp.abs(v))
-    safe = jnp.where(scale > 0, scale, 1.0)
-    return jnp.where(scale > 0, safe * jnp.linalg.norm(v / safe), 0.0)
+    ok = (scale > 0) & jnp.isfinite(scale)
+    safe = jnp.where(ok, scale, 1.0)
+    # NaN or Inf entries give NaN or Inf, as the plain norm does, for the divergence check.
+    return jnp.where(ok, safe * jnp.linalg.norm(v / safe), jnp.where(scale == 0, 0.0, scale))
 
 
 def cosine(d, g, d_norm, g_norm):
@@ -243,7 +245,7 @@ _UNDEFINED_ALLOWED = ("cos_d_dpg",)
 def summarize(metrics: dict[str, np.ndarray]) -> dict[str, float]:
     """Means of a burst's metrics: critic loss over gradient steps, the rest over actor
     updates only (NaN where the burst had none; cos(D, ∇θJ) over the updates where it is
-    defined)."""
+    defined, with their count as ``cos_d_dpg_updates``)."""
     updated = np.asarray(metrics["actor_updated"], bool)
     out = {"critic_loss": float(np.mean(metrics["critic_loss"]))}
     out["actor_updates"] = int(updated.sum())
@@ -251,5 +253,6 @@ def summarize(metrics: dict[str, np.ndarray]) -> dict[str, float]:
         values = np.asarray(metrics[name])[updated]
         if name in _UNDEFINED_ALLOWED:
             values = values[~np.isnan(values)]
+            out[f"{name}_updates"] = int(values.size)  # its weight in the interval means
         out[name] = float(np.mean(values)) if values.size else float("nan")
     return out

@@ -55,24 +55,22 @@ class Run:
 
 
 def sweep_envs(root: Path) -> list[str]:
-    """The environments of a sweep folder: its ENV folders holding at least one run."""
-    return sorted({p.parents[2].name for p in Path(root).glob("*/*/seed-*/progress.csv")})
+    """The environments of a sweep folder that have a run to show (what :func:`load_sweep`
+    loads: an evaluation, or a divergence before the first); [] if none."""
+    try:
+        return sorted(load_sweep(root))
+    except ConfigError:
+        return []
 
 
 def load_sweep(root: Path, envs: Sequence[str] | None = None) -> dict[str, dict[str, list[Run]]]:
     """``{env: {algo: [Run, ...]}}`` of every DIR/ENV/ALGO/seed-S with a progress.csv; only
-    the environments ``envs`` if given (each must be there)."""
+    the environments ``envs`` if given (each must have a run to show)."""
     root = Path(root)
     if not root.is_dir():
         raise ConfigError(f"{root}: not a folder; give a sweep folder (DIR/ENV/ALGO/seed-S)")
-    if envs is not None:
-        have = sweep_envs(root)
-        missing = [e for e in envs if e not in have]
-        if missing:
-            raise ConfigError(
-                f"--envs: {', '.join(missing)} has no runs in {root}; it has "
-                f"{', '.join(have) or 'none'}"
-            )
+    if isinstance(envs, str) or (envs is not None and not envs):
+        raise ConfigError(f"envs={envs!r}: give a non-empty list of environment ids")
     out: dict[str, dict[str, list[Run]]] = {}
     for progress in sorted(root.glob("*/*/seed-*/progress.csv")):
         run_dir = progress.parent
@@ -94,6 +92,14 @@ def load_sweep(root: Path, envs: Sequence[str] | None = None) -> dict[str, dict[
             continue  # just started: nothing to show yet
         # Kept without evaluations when it diverged before its first: tables say so.
         out.setdefault(env, {}).setdefault(algo, []).append(run)
+    if envs is not None:
+        missing = list(dict.fromkeys(e for e in envs if e not in out))
+        if missing:
+            have = sweep_envs(root)
+            raise ConfigError(
+                f"{', '.join(missing)}: no run with an evaluation yet in {root}; the "
+                f"environments with one are {', '.join(have) or 'none'}"
+            )
     if not out:
         raise ConfigError(
             f"{root}: no runs found (expected DIR/ENV/ALGO/seed-S/progress.csv, as written by "

@@ -377,9 +377,12 @@ class Agent:
             return True
         n = summary.pop("actor_updates")
         critic_only = {"critic_loss": summary.pop("critic_loss")}
+        cos_n = summary.pop("cos_d_dpg_updates")
+        cos = {"cos_d_dpg": summary.pop("cos_d_dpg")}
         for acc in (self._acc_log, self._acc_eval):
             acc.add(critic_only, weight=grad_shape[0])
             acc.add(summary, weight=n)
+            acc.add(cos, weight=cos_n)  # over the updates where it is defined
         self._update_ms.add({"update_ms": elapsed_ms / grad_shape[0]}, weight=grad_shape[0])
         self._refresh_policy()
         return False
