@@ -146,3 +146,26 @@ def test_validation_table_in_docs_covers_every_config_field():
     text = (Path(__file__).parents[2] / "docs" / "robustness.md").read_text()
     for field in dataclasses.fields(Config):
         assert f"`--{field.name.replace('_', '-')}`" in text, field.name
+
+
+def test_resuming_a_run_logged_with_other_columns_keeps_its_rows(tmp_path):
+    # As if an older version wrote the run: progress.csv without critic_residual and with a
+    # column this version does not know. Resuming must keep every row and value it had.
+    agent = fast_agent("td3", seed=0, steps=3000, checkpoint_every=2000)
+    agent.attach(tmp_path / "run")
+    agent.learn(2000)
+    path = tmp_path / "run" / "progress.csv"
+    old = read_rows(path)
+    assert [int(r["step"]) for r in old] == [1000, 2000]
+    header = [c for c in old[0] if c != "critic_residual"] + ["retired"]
+    lines = [",".join(header)] + [",".join(r.get(c, "7.5") for c in header) for r in old]
+    path.write_text("\n".join(lines) + "\n")
+    again = fast_agent("td3", seed=0, steps=3000, checkpoint_every=2000)
+    again.attach(tmp_path / "run", resume=True)
+    again.learn()
+    rows = read_rows(path)
+    assert [int(r["step"]) for r in rows] == [1000, 2000, 3000]
+    for before, after in zip(old, rows[:2], strict=True):
+        assert after["eval_return_mean"] == before["eval_return_mean"]
+        assert after["critic_residual"] == "nan" and after["retired"] == "7.5"
+    assert rows[2]["critic_residual"] != "nan" and rows[2]["retired"] == "nan"

@@ -40,13 +40,30 @@ def _fmt(value: Any) -> str:
 
 
 class CsvLog:
-    """Append-only CSV with a fixed header; each row is flushed as one write."""
+    """Append-only CSV with a fixed header; each row is flushed as one write.
+
+    An existing file written with other columns (an older or newer version's) is rewritten
+    once under ``columns`` followed by the file's columns that ``columns`` lacks: its rows
+    keep every value, a column it did not have reads ``nan``."""
 
     def __init__(self, path: Path, columns: list[str]):
         self.path = Path(path)
         self.columns = list(columns)
         if not self.path.exists() or self.path.stat().st_size == 0:
             atomic_write_bytes(self.path, (",".join(self.columns) + "\n").encode())
+            return
+        lines = self.path.read_text().split("\n")
+        header = next(csv.reader(io.StringIO(lines[0])), [])
+        if header == self.columns:
+            return
+        self.columns += [c for c in header if c not in self.columns]
+        out = [",".join(self.columns)]
+        for line in lines[1:]:
+            cells = next(csv.reader(io.StringIO(line)), [])
+            if len(cells) == len(header):  # a torn or foreign line is left to repair()
+                row = dict(zip(header, cells, strict=True))
+                out.append(",".join(row.get(c, "nan") for c in self.columns))
+        atomic_write_bytes(self.path, ("\n".join(out) + "\n").encode())
 
     def append(self, row: dict[str, Any]) -> None:
         line = ",".join(_fmt(row.get(c, float("nan"))) for c in self.columns) + "\n"
