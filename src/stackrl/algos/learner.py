@@ -238,8 +238,8 @@ def cosine(d, g, d_norm, g_norm):
 
 
 # Metrics that may be NaN in a single update by definition (not by divergence): averaged
-# over the updates where they are defined.
-_UNDEFINED_ALLOWED = ("cos_d_dpg",)
+# over the updates where they are defined, and weighted by their count (``NAME_updates``).
+UNDEFINED_ALLOWED = ("cos_d_dpg",)
 
 
 def summarize(metrics: dict[str, np.ndarray]) -> dict[str, float]:
@@ -251,7 +251,7 @@ def summarize(metrics: dict[str, np.ndarray]) -> dict[str, float]:
     out["actor_updates"] = int(updated.sum())
     for name in METRICS[2:]:
         values = np.asarray(metrics[name])[updated]
-        if name in _UNDEFINED_ALLOWED:
+        if name in UNDEFINED_ALLOWED:
             values = values[~np.isnan(values)]
             out[f"{name}_updates"] = int(values.size)  # its weight in the interval means
         out[name] = float(np.mean(values)) if values.size else float("nan")

@@ -448,7 +448,8 @@ def _iqm_section(root, complete, algos, reps, baseline) -> list[str]:
         # rliable wants a (runs, tasks) matrix per algorithm, but each algorithm is
         # bootstrapped on its own: an algorithm with fewer scored seeds somewhere uses its
         # lowest seeds up to that count, and the others keep all of theirs.
-        seeds = {a: min(len(complete[e][a]) for e in envs) for a in members}
+        counts = {a: [len(complete[e][a]) for e in envs] for a in members}
+        seeds = {a: min(c) for a, c in counts.items()}
         scores = {}
         for algo in members:
             cols = []
@@ -469,8 +470,8 @@ def _iqm_section(root, complete, algos, reps, baseline) -> list[str]:
         ]
         for algo in members:
             lo, hi = interval[algo]
-            counts = {len(complete[e][algo]) for e in envs}
-            note = "" if len(counts) == 1 else f" (its lowest; {min(counts)}-{max(counts)} scored)"
+            lo_n, hi_n = seeds[algo], max(counts[algo])
+            note = "" if lo_n == hi_n else f" (its lowest; {lo_n}-{hi_n} scored)"
             lines.append(
                 f"| {algo} | {point[algo]:.3f} | [{lo:.3f}, {hi:.3f}] | {seeds[algo]}{note} |"
             )

@@ -32,7 +32,7 @@ from stackrl.algos.config import (
     resolve,
     validate,
 )
-from stackrl.algos.learner import METRICS, Learner, TrainState, summarize
+from stackrl.algos.learner import METRICS, UNDEFINED_ALLOWED, Learner, TrainState, summarize
 from stackrl.core.networks import numpy_actor
 from stackrl.train import envs
 from stackrl.train.buffer import ReplayBuffer
@@ -377,12 +377,13 @@ class Agent:
             return True
         n = summary.pop("actor_updates")
         critic_only = {"critic_loss": summary.pop("critic_loss")}
-        cos_n = summary.pop("cos_d_dpg_updates")
-        cos = {"cos_d_dpg": summary.pop("cos_d_dpg")}
+        # Each of these over the updates where it is defined, with that count as its weight.
+        own = {k: (summary.pop(k), summary.pop(f"{k}_updates")) for k in UNDEFINED_ALLOWED}
         for acc in (self._acc_log, self._acc_eval):
             acc.add(critic_only, weight=grad_shape[0])
             acc.add(summary, weight=n)
-            acc.add(cos, weight=cos_n)  # over the updates where it is defined
+            for k, (value, count) in own.items():
+                acc.add({k: value}, weight=count)
         self._update_ms.add({"update_ms": elapsed_ms / grad_shape[0]}, weight=grad_shape[0])
         self._refresh_policy()
         return False
