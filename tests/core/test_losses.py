@@ -109,3 +109,29 @@ def test_summarize_averages_cos_over_the_updates_where_it_is_defined():
     assert out["d_norm"] == pytest.approx(4 / 3)  # the other metrics still over all 3 updates
     metrics["cos_d_dpg"][:3] = np.nan
     assert np.isnan(summarize(metrics)["cos_d_dpg"])
+
+
+@pytest.mark.parametrize(
+    "raw, expected",
+    [
+        ([0.0, 0.0], 0.0),  # the centre of the box
+        ([10.0, -10.0], 1.0),  # both components pinned at a bound, one at each side
+        ([10.0, 0.0], 0.5),  # one of two
+        ([2.0, -2.0], 0.0),  # tanh(2) = 0.964: near the bounds but not within 1% of them
+        ([3.0, 0.0], 0.5),  # tanh(3) = 0.995
+    ],
+)
+def test_action_saturation_counts_the_components_within_one_percent_of_a_bound(raw, expected):
+    import jax
+
+    import stackrl
+    from stackrl.algos.learner import Learner
+
+    learner = Learner(stackrl.resolve("ddpg", "paper"), OBS, LOW, HIGH)
+    actor = learner.init(jax.random.PRNGKey(0)).actor
+    # Zero every weight, so that the last bias alone sets pi(s) = center + half * tanh(raw).
+    actor = jax.tree_util.tree_map(np.zeros_like, actor)
+    actor["params"]["net"]["Dense_2"]["bias"] = np.asarray(raw, np.float32)
+    obs = batch(None).obs
+    got = float(learner.saturation(actor, obs))
+    assert got == pytest.approx(expected)

@@ -156,7 +156,15 @@ def test_every_preset_trains_2k_steps_without_nan(tmp_path, algo):
     assert rows, "no diagnostics row"
     last = rows[-1]
     assert float(last["actor_updates"]) > 0
-    for key in ("critic_loss", "d_norm", "dpg_norm", "cos_d_dpg", "critic_residual", "update_ms"):
+    for key in (
+        "critic_loss",
+        "d_norm",
+        "dpg_norm",
+        "cos_d_dpg",
+        "critic_residual",
+        "action_saturation",
+        "update_ms",
+    ):
         assert math.isfinite(float(last[key])), key
     cfg = agent.cfg
     if cfg.curvature == "none":

@@ -53,7 +53,11 @@ METRICS = (
     "cos_d_dpg",
     "critic_residual",
     "cg_residual",
+    "action_saturation",
 )
+
+# |pi(s) - center| at or above this fraction of the half range counts as saturated.
+SATURATION_LEVEL = 0.99
 
 
 class Learner:
@@ -101,6 +105,13 @@ class Learner:
     # -- pure pieces -----------------------------------------------------------------------
     def pi(self, theta: PyTree, obs: jax.Array) -> jax.Array:
         return self.actor.apply(theta, obs)
+
+    def saturation(self, theta: PyTree, obs: jax.Array) -> jax.Array:
+        """Fraction of the action components of ``pi_theta(obs)`` at the bounds: within
+        ``1 - SATURATION_LEVEL`` of the half range from ``low`` or ``high`` (where tanh's
+        gradient is below 0.02, so the DPG gradient through the actor all but vanishes)."""
+        unit = (self.pi(theta, obs) - self.center) / self.half_range
+        return jnp.mean((jnp.abs(unit) >= SATURATION_LEVEL).astype(jnp.float32))
 
     def q(self, w: PyTree, obs: jax.Array, act: jax.Array) -> jax.Array:
         """One critic ``Q_w(s, a)``, shape ``(B,)``."""
@@ -163,6 +174,7 @@ class Learner:
             cos_d_dpg=cosine(d, g, d_norm, g_norm),
             critic_residual=jnp.mean((q_pi - y) ** 2),
             cg_residual=info.cg_residual.astype(jnp.float32),
+            action_saturation=self.saturation(state.actor, obs),
         )
         tau = cfg.tau
         state = state._replace(
@@ -186,6 +198,7 @@ class Learner:
             cos_d_dpg=jnp.float32(0),
             critic_residual=jnp.float32(0),
             cg_residual=jnp.float32(0),
+            action_saturation=jnp.float32(0),
         )
 
         def skip(s):

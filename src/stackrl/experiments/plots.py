@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 from stackrl.train.files import read_csv
@@ -86,8 +87,9 @@ def plot_run(run: Path, out: Path | None = None) -> list[Path]:
     def panel_figure(name, rows, panels):
         fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), dpi=110)
         for ax, (key, label, log) in zip(axes, panels, strict=True):
-            xs = [r["step"] for r in rows if r[key] == r[key]]
-            ys = [r[key] for r in rows if r[key] == r[key]]
+            vals = [(r["step"], r.get(key, math.nan)) for r in rows]  # older runs lack some
+            xs = [x for x, y in vals if y == y]
+            ys = [y for x, y in vals if y == y]
             ax.plot(xs, ys)
             if not ys:
                 ax.text(
@@ -118,6 +120,7 @@ def plot_run(run: Path, out: Path | None = None) -> list[Path]:
             ("cos_d_dpg", "cos(D, ∇θJ)", False),
             ("critic_residual", "mean (Q(s, π(s)) - y)²", True),
             ("cg_residual", "CG relative residual", True),
+            ("action_saturation", "actions at the bounds", False),
         ],
     )
     return paths

@@ -233,6 +233,7 @@ def _plot_diagnostics(algos: dict[str, list[Run]], env: str, out: Path, colors) 
         ("d_norm", "|D| / |∇θJ|", True),
         ("critic_loss", "critic loss (TD)", True),
         ("critic_residual", "mean (Q(s, π(s)) - y)²", True),
+        ("action_saturation", "actions at the bounds (fraction)", False),
     ]
     fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.4), dpi=110)
     for ax, (key, label, log) in zip(axes, panels, strict=True):
@@ -242,8 +243,8 @@ def _plot_diagnostics(algos: dict[str, list[Run]], env: str, out: Path, colors) 
                 for r in run.diagnostics:
                     if key == "d_norm":
                         value = r[key] / r["dpg_norm"] if r["dpg_norm"] > 0 else math.nan
-                    else:
-                        value = r[key]
+                    else:  # runs logged before a metric existed lack its column
+                        value = r.get(key, math.nan)
                     if math.isfinite(value):
                         series.setdefault(r["step"], []).append(value)
             if not series:
@@ -361,11 +362,14 @@ def table_sweep(
                     continue
                 vals = np.array([run_scores(r)[index] for r in runs])
                 means[algo] = vals.mean()
-                lo, hi = bootstrap_ci(vals, reps)
                 diverged = sum(bool(r.diverged) for r in runs)
+                if len(vals) > 1:
+                    lo, hi = bootstrap_ci(vals, reps)
+                    spread = f"± {vals.std(ddof=1):.1f} [{lo:.1f}, {hi:.1f}]"
+                else:  # a sample std and a bootstrap interval need two seeds
+                    spread = "(1 seed: no spread)"
                 cells.append(
-                    f"{vals.mean():.1f} ± {vals.std(ddof=1) if len(vals) > 1 else 0.0:.1f} "
-                    f"[{lo:.1f}, {hi:.1f}] n={len(vals)}"
+                    f"{vals.mean():.1f} {spread} n={len(vals)}"
                     + (f", {diverged} diverged" if diverged else "")
                     + (f", {early} more diverged before evaluating" if early else "")
                 )
@@ -399,8 +403,8 @@ def _diagnostics_section(complete: dict[str, dict[str, list[Run]]]) -> list[str]
         "### Diagnostics (medians over every logged interval of every complete seed)",
         "",
         "| environment | algorithm | cos(D, ∇θJ) | abs(D) / abs(∇θJ) | critic loss, last 10% "
-        "| (Q(s, π(s)) - y)², last 10% |",
-        "|---|---|---|---|---|---|",
+        "| (Q(s, π(s)) - y)², last 10% | actions at the bounds |",
+        "|---|---|---|---|---|---|---|",
     ]
     for env in sorted(complete):
         for algo in _algo_order(complete[env]):
@@ -418,7 +422,8 @@ def _diagnostics_section(complete: dict[str, dict[str, list[Run]]]) -> list[str]
                 f"| {env} | {algo} | {med(r['cos_d_dpg'] for r in rows)} | "
                 f"{med(r['d_norm'] / r['dpg_norm'] for r in rows if r['dpg_norm'] > 0)} | "
                 f"{med(r['critic_loss'] for r in tail)} | "
-                f"{med(r['critic_residual'] for r in tail)} |"
+                f"{med(r['critic_residual'] for r in tail)} | "
+                f"{med(r.get('action_saturation', math.nan) for r in rows)} |"
             )
     return lines
 
