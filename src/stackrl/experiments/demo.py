@@ -13,6 +13,12 @@ from stackrl.experiments.plots import plot_learning_curves
 from stackrl.train.files import read_csv
 
 
+def _median(values: list[float]) -> float:
+    """Median of the defined values (NaN if none)."""
+    values = sorted(v for v in values if v == v)
+    return values[len(values) // 2] if values else float("nan")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--out", default="runs/demo")
@@ -42,11 +48,13 @@ def main(argv: list[str] | None = None) -> int:
         agent.learn()
         agent.close()
         mean, std = agent.evaluate(10, seed=ns.seed + 20_000)
-        cos = [r["cos_d_dpg"] for r in read_csv(run / "diagnostics.csv")]
-        cos = [c for c in cos if c == c]
-        median = sorted(cos)[len(cos) // 2] if cos else float("nan")
+        diag = read_csv(run / "diagnostics.csv")
+        cos = _median([r["cos_d_dpg"] for r in diag])
+        # A run directory from before the column existed lacks it.
+        saturated = _median([r.get("action_saturation", float("nan")) for r in diag])
         print(f"   {algo}: final evaluation return {mean:.1f} +- {std:.1f} (10 episodes)")
-        print(f"   {algo}: median cos(actor direction, DPG gradient) = {median:+.3f}")
+        print(f"   {algo}: median cos(actor direction, DPG gradient) = {cos:+.3f}")
+        print(f"   {algo}: median fraction of actor actions at the bounds = {saturated:.2f}")
         runs[algo] = run
     png = plot_learning_curves(
         runs,
@@ -55,7 +63,10 @@ def main(argv: list[str] | None = None) -> int:
         with_direction=True,
     )
     print(f"learning curves: {png}")
-    print("per-update diagnostics (|D|, |dJ/dtheta|, cos, critic residual): */diagnostics.csv")
+    print(
+        "per-update diagnostics (|D|, |dJ/dtheta|, cos, critic residual, saturation): "
+        "*/diagnostics.csv"
+    )
     print("why fstd3 (Eq. 7 with the diagonal) points against the DPG gradient: docs/method.md")
     return 0
 
