@@ -150,6 +150,16 @@ def test_runs_that_diverged_before_their_first_evaluation_are_listed_not_dropped
     from stackrl.experiments.report import plot_sweep
 
     assert plot_sweep(sweep, tmp_path / "plots")
+    # The scan that --envs uses agrees with the load: an environment whose only run diverged
+    # before evaluating is there; one whose only run just started is not.
+    from stackrl.experiments.report import load_sweep, sweep_envs
+
+    write_run(sweep / "EnvE-v0" / "td3" / "seed-0", 0.0, steps=[])
+    (sweep / "EnvE-v0" / "td3" / "seed-0.log").write_text(
+        "stackrl train: training diverged at step 700: the critic loss is nan\n"
+    )
+    write_run(sweep / "EnvF-v0" / "td3" / "seed-0", 0.0, steps=[])
+    assert sweep_envs(sweep) == sorted(load_sweep(sweep)) == ["EnvA-v0", "EnvB-v0", "EnvE-v0"]
 
 
 def test_the_table_is_the_same_every_time_and_leaves_numpy_global_state_alone(sweep):

@@ -57,10 +57,41 @@ class Run:
 def sweep_envs(root: Path) -> list[str]:
     """The environments of a sweep folder that have a run to show (what :func:`load_sweep`
     loads: an evaluation, or a divergence before the first); [] if none."""
-    try:
-        return sorted(load_sweep(root))
-    except ConfigError:
+    root = Path(root)
+    if not root.is_dir():
         return []
+    # A scan, not a load: the first data line of progress.csv, or the log's divergence.
+    return sorted(
+        {
+            run_dir.parent.parent.name
+            for run_dir in _run_dirs(root)
+            if _has_rows(run_dir / "progress.csv") or _divergence(run_dir)
+        }
+    )
+
+
+def _run_dirs(root: Path) -> list[Path]:
+    """Every DIR/ENV/ALGO/seed-S holding a progress.csv, sorted."""
+    return [
+        progress.parent
+        for progress in sorted(root.glob("*/*/seed-*/progress.csv"))
+        if re.fullmatch(r"seed-(\d+)", progress.parent.name)
+    ]
+
+
+def _has_rows(csv_path: Path) -> bool:
+    with open(csv_path, encoding="utf-8") as f:
+        f.readline()  # the header
+        return bool(f.readline().strip())
+
+
+def _divergence(run_dir: Path) -> str:
+    """The log's last divergence message, or "" (none, or it was rolled back)."""
+    log = run_dir.parent / f"{run_dir.name}.log"
+    if not log.exists():
+        return ""
+    said = re.findall(r"training diverged at step \d+[^\n]*", log.read_text())
+    return said[-1] if said and "rolled back" not in said[-1] else ""
 
 
 def load_sweep(root: Path, envs: Sequence[str] | None = None) -> dict[str, dict[str, list[Run]]]:
@@ -72,22 +103,15 @@ def load_sweep(root: Path, envs: Sequence[str] | None = None) -> dict[str, dict[
     if isinstance(envs, str) or (envs is not None and not envs):
         raise ConfigError(f"envs={envs!r}: give a non-empty list of environment ids")
     out: dict[str, dict[str, list[Run]]] = {}
-    for progress in sorted(root.glob("*/*/seed-*/progress.csv")):
-        run_dir = progress.parent
-        match = re.fullmatch(r"seed-(\d+)", run_dir.name)
-        if match is None:
-            continue
+    for run_dir in _run_dirs(root):
         algo, env = run_dir.parent.name, run_dir.parent.parent.name
         if envs is not None and env not in envs:
             continue
-        rows = read_csv(progress)
+        rows = read_csv(run_dir / "progress.csv")
         diag = run_dir / "diagnostics.csv"
-        run = Run(env, algo, int(match.group(1)), rows, read_csv(diag) if diag.exists() else [])
-        log = run_dir.parent / f"{run_dir.name}.log"
-        if log.exists():
-            # The last word of the log: a rollback message means it recovered.
-            said = re.findall(r"training diverged at step \d+[^\n]*", log.read_text())
-            run.diverged = said[-1] if said and "rolled back" not in said[-1] else ""
+        seed = int(run_dir.name.removeprefix("seed-"))
+        run = Run(env, algo, seed, rows, read_csv(diag) if diag.exists() else [])
+        run.diverged = _divergence(run_dir)  # a rollback message means it recovered
         if not rows and not run.diverged:
             continue  # just started: nothing to show yet
         # Kept without evaluations when it diverged before its first: tables say so.
