@@ -159,7 +159,14 @@ def test_runs_that_diverged_before_their_first_evaluation_are_listed_not_dropped
         "stackrl train: training diverged at step 700: the critic loss is nan\n"
     )
     write_run(sweep / "EnvF-v0" / "td3" / "seed-0", 0.0, steps=[])
-    assert sweep_envs(sweep) == sorted(load_sweep(sweep)) == ["EnvA-v0", "EnvB-v0", "EnvE-v0"]
+    # A blank line before the first row is skipped by both, as csv.DictReader skips it.
+    header, *rows = (sweep / "EnvA-v0" / "td3" / "seed-0" / "progress.csv").read_text().split("\n")
+    (sweep / "EnvG-v0" / "td3" / "seed-0").mkdir(parents=True)
+    (sweep / "EnvG-v0" / "td3" / "seed-0" / "progress.csv").write_text(
+        "\n".join([header, "", *rows])
+    )
+    expected = ["EnvA-v0", "EnvB-v0", "EnvE-v0", "EnvG-v0"]
+    assert sweep_envs(sweep) == sorted(load_sweep(sweep)) == expected
 
 
 def test_the_table_is_the_same_every_time_and_leaves_numpy_global_state_alone(sweep):

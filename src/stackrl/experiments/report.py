@@ -80,9 +80,11 @@ def _run_dirs(root: Path) -> list[Path]:
 
 
 def _has_rows(csv_path: Path) -> bool:
+    """Whether :func:`read_csv` would return a row, read up to the first one only."""
     with open(csv_path, encoding="utf-8") as f:
-        f.readline()  # the header
-        return bool(f.readline().strip())
+        reader = csv.reader(f)
+        next(reader, None)  # the header
+        return any(reader)  # csv.DictReader skips blank lines ([]), so this does too
 
 
 def _divergence(run_dir: Path) -> str:
