@@ -216,6 +216,23 @@ def test_table_and_plot_from_the_cli(sweep, tmp_path, capsys):
     assert main(["table", str(tmp_path / "all" / "other"), "--steps", "99999"]) == 2
 
 
+def test_a_folder_whose_only_runs_are_not_seed_numbers_is_not_a_sweep(tmp_path, capsys):
+    # seed-old/ is no run of a sweep (only seed-<number> is), so this is no sweep folder:
+    # the table says "no runs found" instead of treating it as an empty sweep.
+    write_run(tmp_path / "odd" / "EnvA-v0" / "td3" / "seed-old", 1.0)
+    assert main(["table", str(tmp_path / "odd")]) == 2
+    assert "no runs found" in capsys.readouterr().err
+    # Beside a real sweep, such a folder is passed over, not given a section of its own.
+    write_run(tmp_path / "odd" / "EnvA-v0" / "td3" / "seed-0", 1.0)
+    (tmp_path / "all").mkdir()
+    (tmp_path / "odd").rename(tmp_path / "all" / "real")
+    (tmp_path / "all" / "real" / "random_returns.csv").write_text("env,random_return\nEnvA-v0,0\n")
+    write_run(tmp_path / "all" / "stray" / "EnvA-v0" / "td3" / "seed-x", 2.0)
+    assert main(["table", str(tmp_path / "all"), "--reps", "50"]) == 0
+    text = capsys.readouterr().out
+    assert f"## {tmp_path / 'all' / 'real'}" in text and "stray" not in text
+
+
 def test_load_sweep_and_bootstrap(sweep):
     data = load_sweep(sweep)
     assert sorted(data) == ["EnvA-v0", "EnvB-v0"]

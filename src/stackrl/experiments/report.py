@@ -143,11 +143,9 @@ def find_sweeps(root: Path) -> list[Path]:
     root = Path(root)
     if not root.is_dir():
         raise ConfigError(f"{root}: not a folder; give a sweep folder (DIR/ENV/ALGO/seed-S)")
-    if any(root.glob("*/*/seed-*/progress.csv")):
+    if _run_dirs(root):  # the same test every reader applies: seed-S with S a number
         return [root]
-    found = sorted(
-        p for p in root.iterdir() if p.is_dir() and any(p.glob("*/*/seed-*/progress.csv"))
-    )
+    found = sorted(p for p in root.iterdir() if p.is_dir() and _run_dirs(p))
     if not found:
         raise ConfigError(
             f"{root}: no runs found (expected DIR/ENV/ALGO/seed-S/progress.csv, as written by "
