@@ -178,6 +178,17 @@ def test_the_table_is_the_same_every_time_and_leaves_numpy_global_state_alone(sw
     assert table_sweep(sweep, reps=300) == first
 
 
+def test_the_plots_are_the_same_bytes_every_time(sweep, tmp_path):
+    """Regenerating committed plots must not rewrite those whose data did not change."""
+    from stackrl.experiments.report import plot_sweep
+
+    first = {p.name: p.read_bytes() for p in plot_sweep(sweep, tmp_path / "a")}
+    second = {p.name: p.read_bytes() for p in plot_sweep(sweep, tmp_path / "b")}
+    assert any(name.endswith(".svg") for name in first)
+    assert first.keys() == second.keys()
+    assert [n for n in first if first[n] != second[n]] == []
+
+
 def test_twelve_algorithms_get_twelve_distinct_colours():
     from stackrl.experiments.report import algo_colors
 

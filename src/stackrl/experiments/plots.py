@@ -10,13 +10,21 @@ from stackrl.train.files import read_csv
 
 def save_figure(fig, out: Path, close: bool = True) -> Path:
     """Lay out, write (creating the folder) and, unless ``close`` is False (the figure is
-    written again in another format), close a matplotlib figure."""
+    written again in another format), close a matplotlib figure.
+
+    The same figure gives the same bytes: an SVG gets no date and element ids from a fixed
+    salt, so regenerating committed plots changes only those whose data changed."""
+    import matplotlib
     import matplotlib.pyplot as plt
 
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
+    if out.suffix.lower() == ".svg":
+        with matplotlib.rc_context({"svg.hashsalt": "stackrl"}):
+            fig.savefig(out, metadata={"Date": None})
+    else:
+        fig.savefig(out)
     if close:
         plt.close(fig)
     return out
