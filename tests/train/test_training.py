@@ -73,6 +73,32 @@ def test_resume_gives_the_same_run_as_straight(tmp_path, algo):
                 assert ra[k] == rb[k], k
 
 
+def test_a_finished_run_resumed_with_more_steps_is_the_longer_run(tmp_path):
+    """A finished run continues to a larger --steps as if it had been asked for them at the
+    start (how the 300k exact-Hessian runs were grown from 50k ones); exact SDDPG here, so
+    the Hessian learner's state goes through the checkpoint too."""
+    kw = dict(seed=5, eval_every=1000, critic_hidden=(8, 8), actor_hidden=(8, 8))
+    straight = fast_agent("sddpg", steps=3000, **kw)
+    straight.attach(tmp_path / "straight")
+    straight.learn()
+    short = fast_agent("sddpg", steps=2000, **kw)
+    short.attach(tmp_path / "grown")
+    short.learn()
+    longer = fast_agent("sddpg", steps=3000, **kw)
+    longer.attach(tmp_path / "grown", resume=True)
+    assert longer.step == 2000
+    longer.learn()
+    for a, b in zip(leaves(straight.state), leaves(longer.state), strict=True):
+        np.testing.assert_array_equal(a, b)
+    rows_a = read_rows(tmp_path / "straight" / "progress.csv")
+    rows_b = read_rows(tmp_path / "grown" / "progress.csv")
+    assert [r["step"] for r in rows_b] == ["1000", "2000", "3000"]
+    for ra, rb in zip(rows_a, rows_b, strict=True):
+        for k in ra:
+            if k not in NONDETERMINISTIC:
+                assert ra[k] == rb[k], k
+
+
 def test_a_format_1_checkpoint_with_a_prng_key_in_the_state_resumes(tmp_path, monkeypatch):
     import pickle
 
