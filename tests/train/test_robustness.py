@@ -95,13 +95,28 @@ def test_sigkill_at_random_moments_then_resume_ends_like_an_uninterrupted_run(tm
     subprocess.run(_train_cmd(straight, steps), check=True, capture_output=True, timeout=300)
 
     out = tmp_path / "killed"
+
+    def rows_written():
+        try:
+            return max((out / "progress.csv").read_bytes().count(b"\n") - 1, 0)
+        except FileNotFoundError:
+            return 0
+
     rng = random.Random(1234)
     kills = 0
     for _ in range(12):
         cmd = _train_cmd(out, steps) + (["--resume"] if out.exists() else [])
+        before = rows_written()
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         if kills < 4:
-            time.sleep(rng.uniform(2.0, 7.0))
+            # Kill at a random moment relative to the run's progress, not to the clock (a
+            # fast machine finishes the whole run within seconds): before its first new row
+            # (during start-up or the first updates) or a little after its first or second.
+            wanted = before + rng.choice([0, 1, 2])
+            deadline = time.monotonic() + 120
+            while proc.poll() is None and rows_written() < wanted and time.monotonic() < deadline:
+                time.sleep(0.02)
+            time.sleep(rng.uniform(0.0, 0.4) if wanted > before else rng.uniform(0.5, 2.0))
             if proc.poll() is None:
                 proc.send_signal(signal.SIGKILL)
                 proc.wait()
