@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+import warnings
 
 import numpy as np
 import pytest
@@ -176,6 +177,15 @@ def test_the_table_is_the_same_every_time_and_leaves_numpy_global_state_alone(sw
     np.testing.assert_array_equal(np.random.get_state()[1], before)
     np.random.seed(7)  # another global state must not change the intervals
     assert table_sweep(sweep, reps=300) == first
+
+
+def test_the_table_prints_no_warning_from_the_bootstrap_library(sweep):
+    # rliable hands arch a RandomState, which arch 7 deprecates with a FutureWarning on every
+    # interval: `stackrl table` printed it to every user, though nothing was wrong.
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        table_sweep(sweep, reps=100)
+    assert [str(w.message) for w in caught] == []
 
 
 def test_the_plots_are_the_same_bytes_every_time(sweep, tmp_path):

@@ -23,6 +23,7 @@ import csv
 import dataclasses
 import math
 import re
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -522,12 +523,18 @@ def _iqm(scores: dict[str, np.ndarray], reps: int):
 
     # rliable 1.2's StratifiedBootstrap ignores random_state and resamples with the global
     # np.random, so the intervals changed from run to run: seed it here, then put it back.
+    # It also hands arch a RandomState, which arch 7 deprecates with a FutureWarning on every
+    # interval; the intervals are right (and seeded as above), so that one warning is dropped.
     saved = np.random.get_state()
     np.random.seed(0)
     try:
-        point, interval = rly.get_interval_estimates(
-            scores, aggregate, reps=reps, random_state=np.random.RandomState(0)
-        )
+        with warnings.catch_warnings():
+            warnings.filterwarnings(
+                "ignore", message="random_state is deprecated", category=FutureWarning
+            )
+            point, interval = rly.get_interval_estimates(
+                scores, aggregate, reps=reps, random_state=np.random.RandomState(0)
+            )
     finally:
         np.random.set_state(saved)
     return (
