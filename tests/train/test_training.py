@@ -16,6 +16,20 @@ from tests.train.helpers import fast_agent, leaves, read_rows
 NONDETERMINISTIC = {"wall_time", "sps", "update_ms"}
 
 
+def assert_same_rows(rows_a, rows_b):
+    """The same logged rows, to the last digit, but for the timing columns."""
+    for ra, rb in zip(rows_a, rows_b, strict=True):
+        for k in ra:
+            if k not in NONDETERMINISTIC:
+                assert ra[k] == rb[k], k
+
+
+def assert_same_state(agent_a, agent_b):
+    """The same learner state (networks, optimizers, keys), bit for bit."""
+    for a, b in zip(leaves(agent_a.state), leaves(agent_b.state), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_same_seed_same_numbers(tmp_path):
     rows = []
     for name in ("a", "b"):
@@ -24,10 +38,7 @@ def test_same_seed_same_numbers(tmp_path):
         agent.learn(3000)
         rows.append(read_rows(tmp_path / name / "progress.csv"))
     assert len(rows[0]) == 3
-    for ra, rb in zip(*rows, strict=True):
-        for k in ra:
-            if k not in NONDETERMINISTIC:
-                assert ra[k] == rb[k], k
+    assert_same_rows(*rows)
     other = fast_agent(seed=4)
     other.attach(tmp_path / "c")
     other.learn(3000)
@@ -62,15 +73,11 @@ def test_resume_gives_the_same_run_as_straight(tmp_path, algo):
     second.attach(tmp_path / "resumed", resume=True)
     assert second.step == 2000
     second.learn()
-    for a, b in zip(leaves(straight.state), leaves(second.state), strict=True):
-        np.testing.assert_array_equal(a, b)
+    assert_same_state(straight, second)
     rows_a = read_rows(tmp_path / "straight" / "progress.csv")
     rows_b = read_rows(tmp_path / "resumed" / "progress.csv")
     assert [r["step"] for r in rows_b] == ["1000", "2000", "3000", "4000"]
-    for ra, rb in zip(rows_a, rows_b, strict=True):
-        for k in ra:
-            if k not in NONDETERMINISTIC:
-                assert ra[k] == rb[k], k
+    assert_same_rows(rows_a, rows_b)
 
 
 def test_a_finished_run_resumed_with_more_steps_is_the_longer_run(tmp_path):
@@ -88,15 +95,11 @@ def test_a_finished_run_resumed_with_more_steps_is_the_longer_run(tmp_path):
     longer.attach(tmp_path / "grown", resume=True)
     assert longer.step == 2000
     longer.learn()
-    for a, b in zip(leaves(straight.state), leaves(longer.state), strict=True):
-        np.testing.assert_array_equal(a, b)
+    assert_same_state(straight, longer)
     rows_a = read_rows(tmp_path / "straight" / "progress.csv")
     rows_b = read_rows(tmp_path / "grown" / "progress.csv")
     assert [r["step"] for r in rows_b] == ["1000", "2000", "3000"]
-    for ra, rb in zip(rows_a, rows_b, strict=True):
-        for k in ra:
-            if k not in NONDETERMINISTIC:
-                assert ra[k] == rb[k], k
+    assert_same_rows(rows_a, rows_b)
 
 
 def test_a_format_1_checkpoint_with_a_prng_key_in_the_state_resumes(tmp_path, monkeypatch):
@@ -122,8 +125,7 @@ def test_a_format_1_checkpoint_with_a_prng_key_in_the_state_resumes(tmp_path, mo
     second = fast_agent(seed=2)
     second.attach(tmp_path / "run", resume=True)
     assert second.step == 1000
-    for a, b in zip(leaves(first.state), leaves(second.state), strict=True):
-        np.testing.assert_array_equal(a, b)
+    assert_same_state(first, second)
     second.learn(1500)  # and it trains on
 
 
@@ -140,8 +142,7 @@ def test_resume_at_an_episode_boundary_is_exact(tmp_path):
     second.attach(tmp_path / "run", resume=True)
     second.learn()
     np.testing.assert_array_equal(straight.buffer.obs, second.buffer.obs)
-    for a, b in zip(leaves(straight.state), leaves(second.state), strict=True):
-        np.testing.assert_array_equal(a, b)
+    assert_same_state(straight, second)
 
 
 def test_checkpoint_every_is_independent_of_eval_every(tmp_path):
@@ -278,8 +279,7 @@ def test_observation_normalization_trains_saves_and_resumes(tmp_path):
     second = fast_agent("fstd3", seed=1, **kw)
     second.attach(tmp_path / "run", resume=True)
     second.learn()
-    for a, b in zip(leaves(straight.state), leaves(second.state), strict=True):
-        np.testing.assert_array_equal(a, b)
+    assert_same_state(straight, second)
     obs = straight.buffer.obs[:16]
     straight.save(tmp_path / "a.pkl")
     np.testing.assert_array_equal(stackrl.load(tmp_path / "a.pkl").act(obs), straight.act(obs))
