@@ -2,7 +2,23 @@
 
 from __future__ import annotations
 
+import atexit
+import os
+import shutil
+import tempfile
 import warnings
+
+# One persistent JAX compilation cache for the whole suite and the processes it starts: most
+# tests build an agent of the same shapes, and compiling its update is most of a short run's
+# time (a 150-step `stackrl train` run: 22 s cold, 8 s with the cache warm). The cache is
+# keyed by the compiled program, so a hit is the same executable. A cache set by the caller
+# is kept; the suite's own is removed at exit.
+if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
+    _cache = tempfile.mkdtemp(prefix="stackrl-test-jax-cache-")
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
+    atexit.register(shutil.rmtree, _cache, ignore_errors=True)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
 import gymnasium as gym
 import numpy as np

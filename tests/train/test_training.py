@@ -84,21 +84,21 @@ def test_a_finished_run_resumed_with_more_steps_is_the_longer_run(tmp_path):
     """A finished run continues to a larger --steps as if it had been asked for them at the
     start (how the 300k exact-Hessian runs were grown from 50k ones); exact SDDPG here, so
     the Hessian learner's state goes through the checkpoint too."""
-    kw = dict(seed=5, eval_every=1000, critic_hidden=(8, 8), actor_hidden=(8, 8))
-    straight = fast_agent("sddpg", steps=3000, **kw)
+    kw = dict(seed=5, eval_every=500, update_after=1000, critic_hidden=(8, 8), actor_hidden=(8, 8))
+    straight = fast_agent("sddpg", steps=2000, **kw)
     straight.attach(tmp_path / "straight")
     straight.learn()
-    short = fast_agent("sddpg", steps=2000, **kw)
+    short = fast_agent("sddpg", steps=1500, **kw)
     short.attach(tmp_path / "grown")
     short.learn()
-    longer = fast_agent("sddpg", steps=3000, **kw)
+    longer = fast_agent("sddpg", steps=2000, **kw)
     longer.attach(tmp_path / "grown", resume=True)
-    assert longer.step == 2000
+    assert longer.step == 1500
     longer.learn()
     assert_same_state(straight, longer)
     rows_a = read_rows(tmp_path / "straight" / "progress.csv")
     rows_b = read_rows(tmp_path / "grown" / "progress.csv")
-    assert [r["step"] for r in rows_b] == ["1000", "2000", "3000"]
+    assert [r["step"] for r in rows_b] == ["500", "1000", "1500", "2000"]
     assert_same_rows(rows_a, rows_b)
 
 
@@ -174,7 +174,9 @@ def test_target_noise_with_several_critic_updates_per_step_has_the_right_shapes(
 
 @pytest.mark.parametrize("algo", list(ALGOS))
 def test_every_preset_trains_2k_steps_without_nan(tmp_path, algo):
-    agent = fast_agent(algo, seed=0, start_steps=1000, update_after=1000, eval_every=2000)
+    # Updates from step 1500 only (550 of them, 11 bursts): the exact-Hessian presets cost
+    # most of this test's time, and a NaN from a preset shows within its first bursts.
+    agent = fast_agent(algo, seed=0, start_steps=1000, update_after=1500, eval_every=2000)
     agent.attach(tmp_path / algo)
     agent.learn(2000)
     for x in leaves(agent.state):
