@@ -174,8 +174,8 @@ def test_target_noise_with_several_critic_updates_per_step_has_the_right_shapes(
 
 @pytest.mark.parametrize("algo", list(ALGOS))
 def test_every_preset_trains_2k_steps_without_nan(tmp_path, algo):
-    # Updates from step 1500 only (550 of them, 11 bursts): the exact-Hessian presets cost
-    # most of this test's time, and a NaN from a preset shows within its first bursts.
+    # Updates from step 1500 only (550 of them, 11 bursts, where from 1000 it was 1050): the
+    # exact-Hessian presets' updates were most of this test's time.
     agent = fast_agent(algo, seed=0, start_steps=1000, update_after=1500, eval_every=2000)
     agent.attach(tmp_path / algo)
     agent.learn(2000)
