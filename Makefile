@@ -25,8 +25,13 @@ format: $(VENV)
 	$(BIN)/ruff format src tests benchmarks
 	$(BIN)/ruff check --fix src tests benchmarks
 
+# The suite on one pytest-xdist worker per logical CPU, at most TEST_MAXPROCS (TEST_WORKERS=0:
+# one process, as plain `pytest` does).
+TEST_WORKERS ?= logical
+TEST_MAXPROCS ?= 4
+
 test: $(VENV) lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --maxprocesses $(TEST_MAXPROCS)
 
 bench: $(VENV)
 	$(BIN)/python benchmarks/sps.py

@@ -12,13 +12,16 @@ import warnings
 # tests build an agent of the same shapes, and compiling its update is most of a short run's
 # time (a 150-step `stackrl train` run: 22 s cold, 8 s with the cache warm). The cache is
 # keyed by the compiled program, so a hit is the same executable. A cache set by the caller
-# is kept; the suite's own is removed at exit.
+# is kept; the suite's own is removed at exit. pytest-xdist's workers inherit the controller's
+# variables, so they share one cache; a size limit turns on JAX's file lock around each read
+# and write (without it a worker could read an entry another is still writing).
 if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
     _cache = tempfile.mkdtemp(prefix="stackrl-test-jax-cache-")
     os.environ["JAX_COMPILATION_CACHE_DIR"] = _cache
     atexit.register(shutil.rmtree, _cache, ignore_errors=True)
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
+os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(16 * 2**30))
 
 import gymnasium as gym
 import numpy as np
