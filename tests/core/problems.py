@@ -19,9 +19,9 @@ def mlp_params(key, sizes, dtype):
     return params
 
 
-def mlp(params, x):
+def mlp(params, x, activation=jnp.tanh):
     for layer in params[:-1]:
-        x = jnp.tanh(x @ layer["w"] + layer["b"])
+        x = activation(x @ layer["w"] + layer["b"])
     return x @ params[-1]["w"] + params[-1]["b"]
 
 
@@ -33,13 +33,18 @@ def q_fn(w, obs, act):
     return mlp(w, jnp.concatenate([obs, act], axis=-1))[:, 0]
 
 
-def q_taps(w, obs, act):
+def q_fn_relu(w, obs, act):
+    """:func:`q_fn` with ReLU hidden units: piecewise linear in every pre-activation."""
+    return mlp(w, jnp.concatenate([obs, act], axis=-1), activation=jax.nn.relu)[:, 0]
+
+
+def q_taps(w, obs, act, activation=jnp.tanh):
     """:func:`q_fn` with its per-sample gradient factors (the fast Gauss-Newton path)."""
     from stackrl.core.stackelberg import LeafFactor, Taps, mlp_taps
 
     layers = [(layer["w"], layer["b"]) for layer in w]
     x = jnp.concatenate([obs, act], axis=-1)
-    q, dx, inputs, deltas = mlp_taps(layers, x, activation=jnp.tanh)
+    q, dx, inputs, deltas = mlp_taps(layers, x, activation=activation)
     ones = jnp.ones((obs.shape[0], 1), obs.dtype)
     factors = [
         {"w": LeafFactor(a, d), "b": LeafFactor(ones, d)}
@@ -61,3 +66,8 @@ def make_problem(seed, obs_dim=3, act_dim=2, hidden=(4,), batch=8, dtype=jnp.flo
 
 def n_params(tree):
     return sum(x.size for x in jax.tree_util.tree_leaves(tree))
+
+
+def q_taps_relu(w, obs, act):
+    """:func:`q_fn_relu` with its per-sample gradient factors."""
+    return q_taps(w, obs, act, activation=jax.nn.relu)

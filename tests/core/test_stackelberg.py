@@ -11,7 +11,15 @@ import pytest
 from jax.flatten_util import ravel_pytree
 
 from stackrl.core import stackelberg
-from tests.core.problems import make_problem, n_params, pi_fn, q_fn, q_taps
+from tests.core.problems import (
+    make_problem,
+    n_params,
+    pi_fn,
+    q_fn,
+    q_fn_relu,
+    q_taps,
+    q_taps_relu,
+)
 from tests.core.reference import listing_transcription, reference_direction
 
 
@@ -293,6 +301,76 @@ def test_factored_gauss_newton_rejects_taps_of_the_wrong_shape():
 
     with pytest.raises(ValueError, match="one LeafFactor per parameter array"):
         stackelberg.actor_direction(q_fn, pi_fn, theta, w, obs, y, q_taps=bad_taps)
+
+
+# Blocks on the diagonal (1), inside a row of a kernel (2 divides the 4 hidden units), across
+# rows (3 does not), and one block per array (64 exceeds every array's size); per-sample rows
+# vmapped or factored (taps); B < |w| and B > |w|.
+@pytest.mark.parametrize(
+    "with_taps, batch, block_size",
+    [(False, 8, 1), (False, 40, 3), (True, 8, 2), (True, 8, 3), (True, 40, 1), (True, 40, 64)],
+)
+def test_piecewise_linear_critic_hessian_blocks_match_dense_reference(with_taps, batch, block_size):
+    # A ReLU critic: the blocks of the exact Hessian inside each array are Gauss-Newton
+    # blocks, so SDDPG-BD needs no |w| x |w| Hessian (stackelberg's module docstring).
+    theta, w, obs, y = make_problem(8, batch=batch)
+    taps = q_taps_relu if with_taps else None
+    for sign, damping in [(-1.0, 1e-5), (1.0, 1e-2)]:
+        kw = dict(
+            curvature="hessian", solver="block", block_size=block_size, damping=damping, sign=sign
+        )
+        want = reference_direction(q_fn_relu, pi_fn, theta, w, obs, y, **kw)
+        got = actor_direction(
+            q_fn_relu, pi_fn, theta, w, obs, y, piecewise_linear_critic=True, q_taps=taps, **kw
+        )
+        assert rel_err(got, want) < 1e-9
+        dense = actor_direction(q_fn_relu, pi_fn, theta, w, obs, y, q_taps=taps, **kw)
+        assert rel_err(got, dense) < 1e-9
+    dpg = actor_direction(q_fn_relu, pi_fn, theta, w, obs, y, curvature="none")
+    assert rel_err(got, dpg) > 1e-3  # the correction is not negligible here
+
+
+def test_piecewise_linear_critic_is_wrong_for_a_smooth_critic():
+    # With tanh units the Hessian's blocks carry residual terms that Gauss-Newton drops: the
+    # declaration changes the direction, so it must be the caller's, not a default.
+    theta, w, obs, y = make_problem(8, batch=40)
+    kw = dict(curvature="hessian", solver="block", block_size=1, damping=1e-5)
+    want = reference_direction(q_fn, pi_fn, theta, w, obs, y, **kw)
+    assert rel_err(actor_direction(q_fn, pi_fn, theta, w, obs, y, **kw), want) < 1e-9
+    wrong = actor_direction(q_fn, pi_fn, theta, w, obs, y, piecewise_linear_critic=True, **kw)
+    assert rel_err(wrong, want) > 1e-3
+
+
+def test_learner_critic_hessian_blocks_without_the_hessian_at_paper_size():
+    # The learner's own networks (Flax ReLU critic, its taps) at HalfCheetah's sizes and the
+    # paper preset's batch: the factored blocks equal those of the formed Hessian.
+    from stackrl.core.networks import Actor, Critic, critic_taps
+
+    rng = np.random.default_rng(3)
+    obs = jnp.asarray(rng.normal(size=(100, 17)))
+    act = jnp.asarray(rng.uniform(-1, 1, size=(100, 6)))
+    actor, critic = Actor((16, 16), 6, (0.0,) * 6, (1.0,) * 6), Critic((16, 16))
+    theta = jax.tree_util.tree_map(
+        lambda x: x.astype(jnp.float64), actor.init(jax.random.PRNGKey(0), obs)
+    )
+    w = jax.tree_util.tree_map(
+        lambda x: x.astype(jnp.float64), critic.init(jax.random.PRNGKey(1), obs, act)
+    )
+    y = jnp.asarray(rng.normal(size=100))
+    kw = dict(curvature="hessian", solver="block", block_size=1, damping=1e-5)
+    want = actor_direction(critic.apply, actor.apply, theta, w, obs, y, **kw)
+    got = actor_direction(
+        critic.apply,
+        actor.apply,
+        theta,
+        w,
+        obs,
+        y,
+        q_taps=critic_taps,
+        piecewise_linear_critic=True,
+        **kw,
+    )
+    assert rel_err(got, want) < 1e-8
 
 
 @pytest.mark.parametrize("o", [2, 3, 4, 8, 9])

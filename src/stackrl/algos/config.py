@@ -17,13 +17,15 @@ from typing import Any
 
 from stackrl.core.stackelberg import CURVATURES, ESTIMATORS, SOLVERS
 
-# The dense |w| x |w| Hessian (hessian curvature with the exact or block solver) is refused
-# above this many critic parameters: 4|w|² bytes and |w| Hessian-vector products per update.
+# The dense |w| x |w| Hessian (hessian curvature with the exact solver) is refused above this
+# many critic parameters: 4|w|² bytes and |w| Hessian-vector products per update. The block
+# solver needs no Hessian: the learner's critic is a ReLU MLP, whose Hessian blocks inside
+# each array are Gauss-Newton blocks (stackrl.core.stackelberg, `piecewise_linear_critic`).
 DENSE_HESSIAN_LIMIT = 20_000
 
 
 def forms_dense_hessian(cfg: Config) -> bool:
-    return cfg.curvature == "hessian" and cfg.solver in ("exact", "block")
+    return cfg.curvature == "hessian" and cfg.solver == "exact"
 
 
 class ConfigError(ValueError):

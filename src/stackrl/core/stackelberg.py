@@ -35,8 +35,20 @@ is ``(a²)ᵀ(d²)``, ``GGᵀ = Σ_layers (aaᵀ)∘(ddᵀ)``, and ``Gv``/``Gᵀ
 per layer; ``Hᵀr`` is one actor VJP of ``r_i ∂Q_i/∂a_i``. The generic path (vmapped
 per-sample gradients) is the reference it is tested against.
 
+With ``piecewise_linear_critic`` (a ReLU MLP critic, as in the learner) ``"block"`` on the
+Hessian needs no Hessian either: inside one parameter array the blocks of ``∂²L/∂w²`` are
+those of ``(2/B) Σ g_i g_iᵀ``. The Hessian is ``(2/B) Σ_i [g_i g_iᵀ + (Q_i - y_i) ∇²_w Q_i]``,
+and ``∇²_w Q_i`` vanishes inside each array: a layer's kernel and bias enter ``Q_i`` only
+through that layer's pre-activation ``z = h W + b``, which is linear in them, and ``Q_i`` is
+piecewise linear in ``z`` (ReLUs, then affine layers), so its second derivative in ``z`` is
+zero wherever it exists (every pre-activation off its kink; JAX differentiates ReLU to zero
+there too). The residual terms survive only in the blocks between arrays, which ``"block"``
+drops, and in ``K1``, which stays exact. So SDDPG-BD's ``K2`` is the per-sample Gauss-Newton
+block diagonal of FSDDPG, and the two differ only by the residual terms of ``K1``. It does not
+hold for a smooth activation (tanh), which is why the caller must say so.
+
 No ``|w| x |w|`` matrix is formed except by ``"exact"`` (when ``R >= |w|`` or for the Hessian)
-and by ``"block"`` on the Hessian.
+and by ``"block"`` on the Hessian of a critic not declared piecewise linear.
 """
 
 from __future__ import annotations
@@ -319,6 +331,21 @@ class _RowOps(NamedTuple):
     leaves: Callable  # () -> per-array rows or factors, in leaf order
 
 
+def _taps_leaves(taps: Taps, w: PyTree) -> list[LeafFactor]:
+    """The :class:`LeafFactor` of each array of ``w``, in leaf order; checked."""
+    leaves = jax.tree_util.tree_leaves(taps.factors, is_leaf=lambda x: isinstance(x, LeafFactor))
+    layout = leaf_layout(w)
+    if len(leaves) != len(layout) or not all(
+        isinstance(f, LeafFactor) and f.a.shape[1] * f.d.shape[1] == n
+        for f, (_, n) in zip(leaves, layout, strict=False)
+    ):
+        raise ValueError(
+            "q_taps must return one LeafFactor per parameter array of w, in leaf order, with "
+            "a.shape[1] * d.shape[1] equal to that array's size"
+        )
+    return leaves
+
+
 def _factored_gauss_newton(
     q_taps, pi_fn, theta, w, obs, solver, block_size, cg_iters, damping, sign
 ):
@@ -330,16 +357,8 @@ def _factored_gauss_newton(
     batch = obs.shape[0]
     act, pi_vjp = jax.vjp(lambda th: pi_fn(unravel_theta(th), obs), theta_flat)
     taps = q_taps(w, obs, act)
-    leaves = jax.tree_util.tree_leaves(taps.factors, is_leaf=lambda x: isinstance(x, LeafFactor))
+    leaves = _taps_leaves(taps, w)
     layout = leaf_layout(w)
-    if len(leaves) != len(layout) or not all(
-        isinstance(f, LeafFactor) and f.a.shape[1] * f.d.shape[1] == n
-        for f, (_, n) in zip(leaves, layout, strict=False)
-    ):
-        raise ValueError(
-            "q_taps must return one LeafFactor per parameter array of w, in leaf order, with "
-            "a.shape[1] * d.shape[1] equal to that array's size"
-        )
 
     def ht_times(r):
         return pi_vjp((r[:, None] * taps.dq_da).astype(act.dtype))[0]
@@ -388,6 +407,7 @@ def actor_direction_and_info(
     estimator: str = "per-sample",
     sign: float = -1.0,
     q_taps: TapsFn | None = None,
+    piecewise_linear_critic: bool = False,
 ) -> tuple[PyTree, DirectionInfo]:
     """:func:`actor_direction` plus :class:`DirectionInfo` (``∇θJ`` and the CG residual)."""
     validate_direction_options(curvature, solver, block_size, cg_iters, damping, estimator, sign)
@@ -420,6 +440,22 @@ def actor_direction_and_info(
         theta_flat, w_flat
     )
 
+    def q_single(wf, o):
+        """``Q_w(s, π_θ(s))`` of one sample (a batch of one through the batched fns)."""
+        th = unravel_theta(theta_flat)
+        return q_fn(unravel_w(wf), o[None], pi_fn(th, o[None]))[0]
+
+    def g_rows():
+        # Per-sample gradients g_i, (B, |w|): one vmapped backward pass, O(B) work
+        # (jacrev of the batched Q would take B backward passes over the batch).
+        return jax.vmap(jax.grad(q_single), in_axes=(None, 0))(w_flat, obs)
+
+    def gn_leaves():
+        """The per-sample rows ``g_i`` per array: factored with ``q_taps``, else vmapped."""
+        if q_taps is not None:
+            return _taps_leaves(q_taps(w, obs, pi_fn(theta, obs)), w)
+        return _split_rows(g_rows(), leaf_layout(w))
+
     cg_residual = nan
     if curvature == "hessian":
 
@@ -435,6 +471,10 @@ def actor_direction_and_info(
         if solver == "cg":
             _, hvp = jax.linearize(lambda wf: grad_w_l(theta_flat, wf), w_flat)
             x, cg_residual = conjugate_gradient(lambda v: hvp(v) + damping * v, grad_w_j, cg_iters)
+        elif solver == "block" and piecewise_linear_critic:
+            # The Hessian's blocks inside each array are the Gauss-Newton ones (docstring).
+            layout = leaf_layout(w)
+            x = _block_solve_leaves(gn_leaves(), 2.0 / batch, damping, grad_w_j, block_size, layout)
         else:
             hessian = jax.hessian(loss_l, argnums=1)(theta_flat, w_flat)
             if solver == "exact":
@@ -447,16 +487,6 @@ def actor_direction_and_info(
             _, g_times = jax.linearize(lambda wf: q_values(theta_flat, wf), w_flat)
             _, gt_times_fn = jax.vjp(lambda wf: q_values(theta_flat, wf), w_flat)
             _, ht_times_fn = jax.vjp(lambda th: q_values(th, w_flat), theta_flat)
-
-            def q_single(wf, o):
-                """``Q_w(s, π_θ(s))`` of one sample (a batch of one through the batched fns)."""
-                th = unravel_theta(theta_flat)
-                return q_fn(unravel_w(wf), o[None], pi_fn(th, o[None]))[0]
-
-            def g_rows():
-                # Per-sample gradients g_i, (B, |w|): one vmapped backward pass, O(B) work
-                # (jacrev of the batched Q would take B backward passes over the batch).
-                return jax.vmap(jax.grad(q_single), in_axes=(None, 0))(w_flat, obs)
 
             ops = _RowOps(
                 scale=2.0 / batch,
@@ -506,6 +536,7 @@ def actor_direction(
     estimator: str = "per-sample",
     sign: float = -1.0,
     q_taps: TapsFn | None = None,
+    piecewise_linear_critic: bool = False,
 ) -> PyTree:
     """The actor's ascent direction ``D = ∇θJ + sign · K1 (K2 + damping·I)^-1 ∇wJ``.
 
@@ -529,6 +560,12 @@ def actor_direction(
             :func:`stackrl.core.networks.critic_taps`). Used by the per-sample Gauss-Newton
             modes, which then never vmap per-sample gradients; the same direction up to
             rounding. Ignored otherwise.
+        piecewise_linear_critic: declare that ``q_fn`` is a ReLU MLP (piecewise linear in
+            each layer's pre-activation, each array of ``w`` a kernel or bias of one layer).
+            Then ``curvature="hessian"`` with ``solver="block"`` takes the Hessian's blocks
+            from the per-sample gradients (factored with ``q_taps``) instead of forming the
+            ``|w| x |w|`` Hessian: the same direction up to rounding (module docstring).
+            Wrong for a smooth activation. Ignored by the other modes.
 
     Returns:
         A pytree shaped like ``theta``. Feed ``-D`` to a minimizing optimizer.
@@ -551,5 +588,6 @@ def actor_direction(
         estimator=estimator,
         sign=sign,
         q_taps=q_taps,
+        piecewise_linear_critic=piecewise_linear_critic,
     )
     return direction
