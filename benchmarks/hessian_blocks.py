@@ -9,8 +9,8 @@ jitted actor direction at HalfCheetah-v5's dimensions (17-dim observations, 6-di
 batch 100) three ways, in alternation within each round: the Hessian formed and cut into
 blocks (what ``sddpg-bd`` did before), the blocks from the per-layer factors (what it does
 now), and FSDDPG's per-sample Gauss-Newton (``fsddpg``, the baseline). It prints the median
-milliseconds and the median per-round ratios, and the largest relative difference between the
-first two directions.
+milliseconds, the median per-round ratios, and the relative difference ``|d1 - d2| / |d1|``
+(2-norm) between the first two directions.
 """
 
 from __future__ import annotations
@@ -72,9 +72,10 @@ def main() -> None:
     parser.add_argument("--calls", type=int, default=5, help="calls per timing")
     args = parser.parse_args()
     modes = ("dense", "factored", "fsddpg")
+    print(f"jax {jax.__version__} on {jax.devices()[0].device_kind}, float32")
     print(
         f"{'hidden':>6} {'|w|':>6} {'o':>2} {'dense ms':>9} {'factored ms':>12} "
-        f"{'fsddpg ms':>10} {'dense/fact':>11} {'fact/fsddpg':>12} {'max rel diff':>13}"
+        f"{'fsddpg ms':>10} {'dense/fact':>11} {'fact/fsddpg':>12} {'rel diff':>13}"
     )
     for hidden in [int(h) for h in args.sizes.split(",")]:
         actor, critic, theta, w, obs, y = problem(hidden)

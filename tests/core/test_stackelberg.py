@@ -307,13 +307,23 @@ def test_factored_gauss_newton_rejects_taps_of_the_wrong_shape():
 # rows (3 does not), and one block per array (64 exceeds every array's size); per-sample rows
 # vmapped or factored (taps); B < |w| and B > |w|.
 @pytest.mark.parametrize(
-    "with_taps, batch, block_size",
-    [(False, 8, 1), (False, 40, 3), (True, 8, 2), (True, 8, 3), (True, 40, 1), (True, 40, 64)],
+    "with_taps, batch, block_size, hidden",
+    [
+        (False, 8, 1, (4,)),
+        (False, 40, 3, (4, 4)),
+        (True, 8, 2, (4, 4)),
+        (True, 8, 3, (4,)),
+        (True, 40, 1, (4, 4)),
+        (True, 40, 64, (4,)),
+    ],
 )
-def test_piecewise_linear_critic_hessian_blocks_match_dense_reference(with_taps, batch, block_size):
+def test_piecewise_linear_critic_hessian_blocks_match_dense_reference(
+    with_taps, batch, block_size, hidden
+):
     # A ReLU critic: the blocks of the exact Hessian inside each array are Gauss-Newton
-    # blocks, so SDDPG-BD needs no |w| x |w| Hessian (stackelberg's module docstring).
-    theta, w, obs, y = make_problem(8, batch=batch)
+    # blocks, so SDDPG-BD needs no |w| x |w| Hessian (stackelberg's module docstring). Two
+    # hidden layers: a first layer's arrays reach Q through two ReLU layers.
+    theta, w, obs, y = make_problem(8, batch=batch, hidden=hidden)
     taps = q_taps_relu if with_taps else None
     for sign, damping in [(-1.0, 1e-5), (1.0, 1e-2)]:
         kw = dict(
@@ -371,6 +381,35 @@ def test_learner_critic_hessian_blocks_without_the_hessian_at_paper_size():
         **kw,
     )
     assert rel_err(got, want) < 1e-8
+
+
+def _shapes(jaxpr) -> set[tuple[int, ...]]:
+    """Every value's shape in ``jaxpr`` and the jaxprs nested in its equations."""
+    out = set()
+    for eqn in jaxpr.eqns:
+        out.update(tuple(v.aval.shape) for v in eqn.outvars)
+        for param in eqn.params.values():
+            for sub in param if isinstance(param, tuple | list) else [param]:
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    out |= _shapes(inner)
+    return out
+
+
+@pytest.mark.parametrize("algo, forms_hessian", [("sddpg-bd", False), ("sddpg", True)])
+def test_the_learner_forms_the_hessian_only_for_exact_sddpg(algo, forms_hessian):
+    # Traced, not run: the learner's actor step at HalfCheetah's sizes holds a |w| x |w| value
+    # for full SDDPG (the check can fail) and none for SDDPG-BD (the shortcut is taken).
+    from stackrl.algos.config import resolve
+    from stackrl.algos.learner import Learner
+
+    with jax.enable_x64(False):
+        learner = Learner(resolve(algo, "paper"), 17, -np.ones(6), np.ones(6))
+        state = learner.init(jax.random.PRNGKey(0))
+        n_w = n_params(state.critic) // learner.n_critics
+        obs = jnp.zeros((100, 17), jnp.float32)
+        jaxpr = jax.make_jaxpr(learner._actor_step)(state, obs, jnp.zeros(100, jnp.float32))
+    assert ((n_w, n_w) in _shapes(jaxpr.jaxpr)) == forms_hessian
 
 
 @pytest.mark.parametrize("o", [2, 3, 4, 8, 9])

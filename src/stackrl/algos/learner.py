@@ -158,7 +158,7 @@ class Learner:
             estimator=cfg.estimator,
             sign=cfg.sign,
             q_taps=critic_taps,
-            piecewise_linear_critic=True,  # Critic is a ReLU MLP (stackrl.core.networks)
+            piecewise_linear_critic=Critic.piecewise_linear,
         )
         neg = jax.tree_util.tree_map(jnp.negative, direction)
         updates, actor_opt = self.actor_tx.update(neg, state.actor_opt, state.actor)

@@ -50,6 +50,10 @@ class Critic(nn.Module):
     """State-action value ``Q_w(s, a)``, shape ``(B,)``."""
 
     hidden: Sequence[int]
+    # ReLU hidden layers and a linear output: piecewise linear in every layer's pre-activation,
+    # so the Hessian-block shortcut of stackrl.core.stackelberg applies (`piecewise_linear_critic`).
+    # Change it with the activation.
+    piecewise_linear = True
 
     @nn.compact
     def __call__(self, obs: jax.Array, act: jax.Array) -> jax.Array:

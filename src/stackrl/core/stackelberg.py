@@ -565,7 +565,9 @@ def actor_direction(
             Then ``curvature="hessian"`` with ``solver="block"`` takes the Hessian's blocks
             from the per-sample gradients (factored with ``q_taps``) instead of forming the
             ``|w| x |w|`` Hessian: the same direction up to rounding (module docstring).
-            Wrong for a smooth activation. Ignored by the other modes.
+            Wrong for a smooth activation. Ignored by the other modes. Blocks of 2-8 are then
+            solved by the unrolled Cholesky, as FSDDPG's are, instead of the LU solve of the
+            formed Hessian's blocks; both give inf/NaN on a block singular in float32.
 
     Returns:
         A pytree shaped like ``theta``. Feed ``-D`` to a minimizing optimizer.

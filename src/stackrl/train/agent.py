@@ -144,8 +144,8 @@ class Agent:
             raise ConfigError(
                 f"--curvature=hessian --solver={cfg.solver} forms the dense Hessian of the "
                 f"critic's {n_w} parameters ({4 * n_w**2 / 1e9:.1f} GB); allowed up to "
-                f"{DENSE_HESSIAN_LIMIT} parameters: use --solver=block or --solver=cg, or "
-                "smaller --critic-hidden"
+                f"{DENSE_HESSIAN_LIMIT} parameters: use --solver=cg, or --solver=block (the "
+                "block diagonal: SDDPG-BD, another method), or smaller --critic-hidden"
             )
         self.buffer = ReplayBuffer(self.obs_dim, self.learner.act_dim, cfg.buffer_size)
         self.rng = np.random.default_rng(cfg.seed)
