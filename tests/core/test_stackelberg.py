@@ -412,6 +412,18 @@ def test_the_learner_forms_the_hessian_only_for_exact_sddpg(algo, forms_hessian)
     assert ((n_w, n_w) in _shapes(jaxpr.jaxpr)) == forms_hessian
 
 
+def test_only_the_exact_hessian_solver_is_refused_for_its_size():
+    # The dense-Hessian limit (agent.py) applies where the Hessian is formed: SDDPG's exact
+    # solve. SDDPG-BD (block) and SDDPG-CG (Hessian-vector products) train at any size.
+    from stackrl.algos.config import forms_dense_hessian, resolve
+
+    assert forms_dense_hessian(resolve("sddpg", "standard"))
+    assert forms_dense_hessian(resolve("std3", "paper"))
+    assert not forms_dense_hessian(resolve("sddpg-bd", "standard"))
+    assert not forms_dense_hessian(resolve("sddpg-cg", "standard"))
+    assert not forms_dense_hessian(resolve("fsddpg", "standard", solver="exact"))
+
+
 @pytest.mark.parametrize("o", [2, 3, 4, 8, 9])
 def test_spd_block_solve_equals_general_solve(o):
     from stackrl.core.solvers import block_diagonal_solve, spd_block_solve
