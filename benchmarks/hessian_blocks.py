@@ -43,14 +43,18 @@ def problem(hidden: int):
 
 
 def compiled(actor, critic, block_size, mode):
-    if mode == "fsddpg":
-        kw = dict(curvature="gauss-newton", q_taps=critic_taps)
-    else:
-        kw = dict(curvature="hessian", q_taps=critic_taps)
-        kw["piecewise_linear_critic"] = mode == "factored"
+    # "dense" and "factored": SDDPG-BD without and with the declaration; "fsddpg" ignores it.
+    curvature = "gauss-newton" if mode == "fsddpg" else "hessian"
     return jax.jit(
         lambda *a: actor_direction(
-            critic.apply, actor.apply, *a, solver="block", block_size=block_size, **kw
+            critic.apply,
+            actor.apply,
+            *a,
+            curvature=curvature,
+            solver="block",
+            block_size=block_size,
+            q_taps=critic_taps,
+            piecewise_linear_critic=mode == "factored",
         )
     )
 

@@ -53,6 +53,11 @@ def q_taps(w, obs, act, activation=jnp.tanh):
     return Taps(q, dx[:, obs.shape[1] :], factors)
 
 
+def q_taps_relu(w, obs, act):
+    """:func:`q_fn_relu` with its per-sample gradient factors."""
+    return q_taps(w, obs, act, activation=jax.nn.relu)
+
+
 def make_problem(seed, obs_dim=3, act_dim=2, hidden=(4,), batch=8, dtype=jnp.float64):
     """θ, w, obs, targets for a random problem; targets are noisy so residuals are nonzero."""
     key = jax.random.PRNGKey(seed)
@@ -66,8 +71,3 @@ def make_problem(seed, obs_dim=3, act_dim=2, hidden=(4,), batch=8, dtype=jnp.flo
 
 def n_params(tree):
     return sum(x.size for x in jax.tree_util.tree_leaves(tree))
-
-
-def q_taps_relu(w, obs, act):
-    """:func:`q_fn_relu` with its per-sample gradient factors."""
-    return q_taps(w, obs, act, activation=jax.nn.relu)

@@ -497,7 +497,7 @@ def actor_direction_and_info(
                 ht_times=lambda r: ht_times_fn(r)[0],
                 rows=g_rows,
                 gram=lambda: (lambda g: g @ g.T)(g_rows()),
-                leaves=lambda: _split_rows(g_rows(), leaf_layout(w)),
+                leaves=gn_leaves,  # q_taps is None here (it took the factored path above)
             )
         else:  # batch-mean: the single row ∇wJ / ∇θJ
             ops = _RowOps(
