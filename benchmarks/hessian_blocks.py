@@ -1,16 +1,24 @@
-"""Benchmark (not a test): SDDPG-BD's actor direction with and without forming the Hessian.
+"""Benchmark (not a test): the Hessian modes' actor direction with and without AD's Hessian.
 
-    .venv/bin/python benchmarks/hessian_blocks.py [--sizes 16,32,64] [--repeats 7]
+    .venv/bin/python benchmarks/hessian_blocks.py [--solver block|exact] [--sizes 16,32,64]
 
-For the learner's ReLU critic the blocks of the exact Hessian inside each parameter array are
-Gauss-Newton blocks (``stackrl.core.stackelberg``, ``piecewise_linear_critic``), so
-``curvature="hessian", solver="block"`` can skip the ``|w| x |w|`` Hessian. This times one
-jitted actor direction at HalfCheetah-v5's dimensions (17-dim observations, 6-dim actions,
-batch 100) three ways, in alternation within each round: the Hessian formed and cut into
-blocks (what ``sddpg-bd`` did before), the blocks from the per-layer factors (what it does
-now), and FSDDPG's per-sample Gauss-Newton (``fsddpg``, the baseline). It prints the median
-milliseconds, the median per-round ratios, and the relative difference ``|d1 - d2| / |d1|``
-(2-norm) between the first two directions.
+For the learner's ReLU critic the Hessian of the critic loss has a closed form
+(``stackrl.core.stackelberg``): its blocks inside each parameter array are Gauss-Newton blocks
+(``piecewise_linear_critic``), and the whole matrix is Gauss-Newton plus residual terms between
+layers (``relu_mlp_loss_hessian``). This times one jitted actor direction at HalfCheetah-v5's
+dimensions (17-dim observations, 6-dim actions, batch 100) three ways, in alternation within
+each round:
+
+* ``--solver block`` (SDDPG-BD): the Hessian formed by ``jax.hessian`` and cut into blocks
+  (what ``sddpg-bd`` did before), the blocks from the per-layer factors (what it does now);
+* ``--solver exact`` (SDDPG): the Hessian by ``jax.hessian`` (before), by the closed form
+  (now), both then solved densely;
+
+and FSDDPG's per-sample Gauss-Newton with diagonal blocks (``fsddpg``, the baseline). It
+prints the median milliseconds, the median per-round ratios, ``rel diff``: the relative
+difference (2-norm) between the first two (the directions for ``block``; the Hessians for
+``exact``, whose direction is rounding-dominated in float32), and ``f32 err``: how far the
+second mode's float32 direction is from its float64 direction (same inputs).
 """
 
 from __future__ import annotations
@@ -24,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from stackrl.core.networks import Actor, Critic, critic_taps
+from stackrl.core.networks import Actor, Critic, critic_loss_hessian, critic_taps
 from stackrl.core.stackelberg import actor_direction
 
 OBS_DIM, ACT_DIM, BATCH = 17, 6, 100
@@ -42,21 +50,48 @@ def problem(hidden: int):
     return actor, critic, theta, w, obs, y
 
 
-def compiled(actor, critic, block_size, mode):
-    # "dense" and "factored": SDDPG-BD without and with the declaration; "fsddpg" ignores it.
-    curvature = "gauss-newton" if mode == "fsddpg" else "hessian"
+def compiled(actor, critic, solver, block_size, mode):
+    # "dense": jax.hessian; "factored": the closed forms; "fsddpg": Gauss-Newton, blocks.
+    fsddpg = mode == "fsddpg"
+    factored = mode == "factored"
     return jax.jit(
         lambda *a: actor_direction(
             critic.apply,
             actor.apply,
             *a,
-            curvature=curvature,
-            solver="block",
+            curvature="gauss-newton" if fsddpg else "hessian",
+            solver="block" if fsddpg else solver,
             block_size=block_size,
             q_taps=critic_taps,
-            piecewise_linear_critic=mode == "factored",
+            piecewise_linear_critic=factored,
+            loss_hessian=critic_loss_hessian if factored else None,
         )
     )
+
+
+def flat(tree) -> jax.Array:
+    return ravel_pytree(tree)[0]
+
+
+def rel(a, b) -> float:
+    return float(jnp.linalg.norm(a - b) / jnp.linalg.norm(b))
+
+
+def hessian_diff(actor, critic, theta, w, obs, y) -> float:
+    """The closed-form Hessian of the critic loss against ``jax.hessian``'s."""
+    act = actor.apply(theta, obs)
+    w_flat, unravel = ravel_pytree(w)
+
+    def loss(v):
+        return jnp.mean((critic.apply(unravel(v), obs, act) - y) ** 2)
+
+    return rel(jax.jit(critic_loss_hessian)(w, obs, act, y), jax.jit(jax.hessian(loss))(w_flat))
+
+
+def float64_direction(fn, args) -> jax.Array:
+    with jax.enable_x64(True):
+        wide = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), args)
+        return flat(fn(*wide))
 
 
 def time_once(fn, args, calls: int) -> float:
@@ -70,26 +105,33 @@ def time_once(fn, args, calls: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--solver", default="block", choices=("block", "exact"))
     parser.add_argument("--sizes", default="16,32,64", help="hidden widths (two layers each)")
     parser.add_argument("--block-sizes", default="1,4")
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--calls", type=int, default=5, help="calls per timing")
     args = parser.parse_args()
     modes = ("dense", "factored", "fsddpg")
-    print(f"jax {jax.__version__} on {jax.devices()[0].device_kind}, float32")
+    print(
+        f"jax {jax.__version__} on {jax.devices()[0].device_kind}, float32, --solver {args.solver}"
+    )
     print(
         f"{'hidden':>6} {'|w|':>6} {'o':>2} {'dense ms':>9} {'factored ms':>12} "
-        f"{'fsddpg ms':>10} {'dense/fact':>11} {'fact/fsddpg':>12} {'rel diff':>13}"
+        f"{'fsddpg ms':>10} {'dense/fact':>11} {'fact/fsddpg':>12} {'rel diff':>9} {'f32 err':>9}"
     )
     for hidden in [int(h) for h in args.sizes.split(",")]:
         actor, critic, theta, w, obs, y = problem(hidden)
         n_w = ravel_pytree(w)[0].size
-        for o in [int(b) for b in args.block_sizes.split(",")]:
-            fns = {m: compiled(actor, critic, o, m) for m in modes}
+        blocks = args.block_sizes if args.solver == "block" else "1"
+        for o in [int(b) for b in blocks.split(",")]:
+            fns = {m: compiled(actor, critic, args.solver, o, m) for m in modes}
             call = (theta, w, obs, y)
-            d_dense = ravel_pytree(fns["dense"](*call))[0]
-            d_fact = ravel_pytree(fns["factored"](*call))[0]
-            diff = float(jnp.linalg.norm(d_dense - d_fact) / jnp.linalg.norm(d_dense))
+            d_fact = flat(fns["factored"](*call))
+            if args.solver == "block":
+                diff = rel(d_fact, flat(fns["dense"](*call)))
+            else:
+                diff = hessian_diff(actor, critic, theta, w, obs, y)
+            err = rel(d_fact.astype(jnp.float64), float64_direction(fns["factored"], call))
             ms = {m: [] for m in modes}
             for _ in range(args.repeats):
                 for m in modes:
@@ -99,7 +141,7 @@ def main() -> None:
             r2 = statistics.median(np.divide(ms["factored"], ms["fsddpg"]))
             print(
                 f"{hidden:>6} {n_w:>6} {o:>2} {med['dense']:>9.2f} {med['factored']:>12.2f} "
-                f"{med['fsddpg']:>10.2f} {r1:>11.1f} {r2:>12.2f} {diff:>13.2e}",
+                f"{med['fsddpg']:>10.2f} {r1:>11.1f} {r2:>12.2f} {diff:>9.1e} {err:>9.1e}",
                 flush=True,
             )
 

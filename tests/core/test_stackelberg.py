@@ -17,6 +17,7 @@ from tests.core.problems import (
     pi_fn,
     q_fn,
     q_fn_relu,
+    q_hessian_relu,
     q_taps,
     q_taps_relu,
 )
@@ -381,6 +382,66 @@ def test_learner_critic_hessian_blocks_without_the_hessian_at_paper_size():
         **kw,
     )
     assert rel_err(got, want) < 1e-8
+
+
+def _relu_loss(w, obs, act, y):
+    return jnp.mean((q_fn_relu(w, obs, act) - y) ** 2)
+
+
+# One to three hidden layers (the chain P = diag W diag ... between layers two apart), B < |w|
+# and B > |w|.
+@pytest.mark.parametrize("hidden, batch", [((4,), 5), ((4, 4), 8), ((3, 4, 5), 6), ((4,), 60)])
+def test_relu_mlp_loss_hessian_equals_jax_hessian(hidden, batch):
+    theta, w, obs, y = make_problem(9, hidden=hidden, batch=batch)
+    act = pi_fn(theta, obs)
+    w_flat, unravel = ravel_pytree(w)
+    want = jax.hessian(lambda v: _relu_loss(unravel(v), obs, act, y))(w_flat)
+    got = q_hessian_relu(w, obs, act, y)
+    assert np.max(np.abs(got - want)) < 1e-12 * np.max(np.abs(want))
+    # The residual terms are there and matter: Gauss-Newton alone is another matrix.
+    rows = jax.vmap(
+        jax.grad(lambda v, o, a: q_fn_relu(unravel(v), o[None], a[None])[0]), in_axes=(None, 0, 0)
+    )(w_flat, obs, act)
+    gauss_newton = (2.0 / batch) * rows.T @ rows
+    assert np.max(np.abs(got - gauss_newton)) > 1e-3 * np.max(np.abs(want))
+
+
+@pytest.mark.parametrize(
+    "solver, block_size, piecewise", [("exact", 1, False), ("block", 2, False)]
+)
+def test_loss_hessian_gives_the_dense_reference_direction(solver, block_size, piecewise):
+    theta, w, obs, y = make_problem(10, hidden=(4, 4), batch=12)
+    for sign, damping in [(-1.0, 1e-5), (1.0, 1e-2)]:
+        kw = dict(
+            curvature="hessian", solver=solver, block_size=block_size, damping=damping, sign=sign
+        )
+        want = reference_direction(q_fn_relu, pi_fn, theta, w, obs, y, **kw)
+        got = actor_direction(q_fn_relu, pi_fn, theta, w, obs, y, loss_hessian=q_hessian_relu, **kw)
+        # Looser than elsewhere: with damping 1e-5 the solve's condition number amplifies the
+        # two Hessians' rounding differences (~1e-16) even in float64.
+        assert rel_err(got, want) < 1e-6
+
+
+# Paper size at HalfCheetah's dimensions; a deep net whose layer names Dense_10 < Dense_2 sort
+# out of layer order in the flat vector.
+@pytest.mark.parametrize("hidden, obs_dim, act_dim", [((16, 16), 17, 6), ((2,) * 10, 3, 2)])
+def test_critic_loss_hessian_equals_jax_hessian_in_w_order(hidden, obs_dim, act_dim):
+    from stackrl.core.networks import Critic, critic_loss_hessian
+
+    rng = np.random.default_rng(4)
+    obs = jnp.asarray(rng.normal(size=(100, obs_dim)))
+    act = jnp.asarray(rng.uniform(-1, 1, size=(100, act_dim)))
+    critic = Critic(hidden)
+    w = jax.tree_util.tree_map(
+        lambda x: x.astype(jnp.float64), critic.init(jax.random.PRNGKey(1), obs, act)
+    )
+    y = jnp.asarray(rng.normal(size=100))
+    w_flat, unravel = ravel_pytree(w)
+    want = jax.hessian(lambda v: jnp.mean((critic.apply(unravel(v), obs, act) - y) ** 2))(w_flat)
+    got = jax.jit(critic_loss_hessian)(w, obs, act, y)
+    assert np.max(np.abs(got - want)) < 1e-10 * np.max(np.abs(want))
+    with pytest.raises(ValueError, match="parameters of a Critic"):
+        critic_loss_hessian({"params": {"net": w["params"]["net"], "x": 1.0}}, obs, act, y)
 
 
 def _shapes(jaxpr) -> set[tuple[int, ...]]:

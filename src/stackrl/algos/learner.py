@@ -16,7 +16,7 @@ import optax
 
 from stackrl.algos.config import Config
 from stackrl.core.losses import critic_loss, td_backup
-from stackrl.core.networks import Actor, Critic, critic_taps
+from stackrl.core.networks import Actor, Critic, critic_loss_hessian, critic_taps
 from stackrl.core.stackelberg import actor_direction_and_info
 
 PyTree = Any
@@ -159,6 +159,7 @@ class Learner:
             sign=cfg.sign,
             q_taps=critic_taps,
             piecewise_linear_critic=Critic.piecewise_linear,
+            loss_hessian=critic_loss_hessian if Critic.piecewise_linear else None,
         )
         neg = jax.tree_util.tree_map(jnp.negative, direction)
         updates, actor_opt = self.actor_tx.update(neg, state.actor_opt, state.actor)

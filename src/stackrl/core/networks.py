@@ -13,8 +13,9 @@ import flax.linen as nn
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.flatten_util import ravel_pytree
 
-from stackrl.core.stackelberg import LeafFactor, Taps, mlp_taps
+from stackrl.core.stackelberg import LeafFactor, Taps, mlp_taps, relu_mlp_loss_hessian
 
 
 class MLP(nn.Module):
@@ -81,6 +82,25 @@ def critic_taps(w, obs: jax.Array, act: jax.Array) -> Taps:
         for i, (a, d) in enumerate(zip(inputs, deltas, strict=True))
     }
     return Taps(q, dx[:, obs.shape[1] :], {"params": {"net": net}})
+
+
+def critic_loss_hessian(w, obs: jax.Array, act: jax.Array, targets: jax.Array) -> jax.Array:
+    """``∂²/∂w² mean_i (Q_w(s_i, a_i) - y_i)^2`` of the ReLU :class:`Critic`, exact, in
+    ``ravel_pytree(w)`` order (:func:`stackrl.core.stackelberg.relu_mlp_loss_hessian`)."""
+    layers = dense_layers(w)
+    hessian = relu_mlp_loss_hessian(layers, jnp.concatenate([obs, act], axis=-1), targets)
+    # Where each entry of w sits in the layer order [vec([W_0; b_0]), vec([W_1; b_1]), ...].
+    net, offset = {}, 0
+    for i, (kernel, _) in enumerate(layers):
+        n_in, n_out = kernel.shape
+        idx = offset + jnp.arange((n_in + 1) * n_out).reshape(n_in + 1, n_out)
+        net[f"Dense_{i}"] = {"kernel": idx[:n_in], "bias": idx[n_in]}
+        offset += idx.size
+    index = {"params": {"net": net}}
+    if jax.tree_util.tree_structure(index) != jax.tree_util.tree_structure(w):
+        raise ValueError("critic_loss_hessian needs the parameters of a Critic and nothing else")
+    perm = ravel_pytree(index)[0]
+    return hessian[perm][:, perm]
 
 
 def numpy_actor(params, center: np.ndarray, half_range: np.ndarray):

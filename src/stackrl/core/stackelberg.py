@@ -250,6 +250,8 @@ class Taps(NamedTuple):
 
 
 TapsFn = Callable[[PyTree, jax.Array, jax.Array], Taps]
+# loss_hessian(w, obs, act, targets) -> ∂²L/∂w², (|w|, |w|), in ravel_pytree(w) order.
+LossHessianFn = Callable[[PyTree, jax.Array, jax.Array, jax.Array], jax.Array]
 
 
 def mlp_taps(layers, x: jax.Array, activation=jax.nn.relu):
@@ -272,6 +274,56 @@ def mlp_taps(layers, x: jax.Array, activation=jax.nn.relu):
     eps = [jnp.zeros((x.shape[0], kernel.shape[1]), x.dtype) for kernel, _ in layers]
     (deltas, dx), (out, inputs) = jax.grad(forward, argnums=(0, 1), has_aux=True)(eps, x)
     return out, dx, inputs, deltas
+
+
+def relu_mlp_loss_hessian(layers, x: jax.Array, targets: jax.Array) -> jax.Array:
+    """The exact Hessian of ``L = mean_i (Q_i - y_i)^2`` in an MLP's parameters, without AD.
+
+    ``layers`` as in :func:`mlp_taps`, ReLU between layers, ``Q_i`` the output of sample
+    ``i``. Rows and columns are in layer order: per layer its kernel (row-major) then its bias,
+    i.e. ``vec([W; b])``. ``∂²L/∂w² = (2/B) Σ_i [g_i g_iᵀ + r_i ∇²Q_i]`` with ``r_i = Q_i - y_i``:
+
+    * ``g_i`` of layer ``l`` is ``vec(ã_l ⊗ d_l)``, ``ã_l = [a_l, 1]`` its input with a one
+      appended and ``d_l = ∂Q_i/∂z_l`` (:func:`mlp_taps`).
+    * ``∇²Q_i`` is zero inside each layer (``Q`` is piecewise linear in ``z_l``, which is linear
+      in the layer's kernel and bias) and for every bias against an earlier layer (``d_l``
+      does not depend on earlier layers). Between the kernel of layer ``l`` and the parameters
+      of an earlier layer ``m``: ``∂²Q/∂W_l[j,k] ∂[W_m; b_m][p,q] = d_l[k] ã_m[p] P[q,j]``, with
+      ``P = ∂a_l/∂z_m = diag(relu'(z_m)) W_{m+1} diag(relu'(z_{m+1})) ⋯ W_{l-1}
+      diag(relu'(z_{l-1}))`` (per sample).
+
+    That is ``O(B·|w|²)`` multiply-adds in a few matmuls, against ``|w|`` Hessian-vector
+    products for ``jax.hessian``. Wrong for a smooth activation (``∇²_z Q ≠ 0``).
+    """
+    batch, dtype = x.shape[0], x.dtype
+    q, _, inputs, deltas = mlp_taps(layers, x)
+    r = q - targets
+    ones = jnp.ones((batch, 1), dtype)
+    aug = [jnp.concatenate([a, ones], axis=1) for a in inputs]  # ã_l, (B, n_in + 1)
+    pairs = list(zip(aug, deltas, strict=True))
+    rows = jnp.concatenate(
+        [(a[:, :, None] * d[:, None, :]).reshape(batch, -1) for a, d in pairs],
+        axis=1,
+    )
+    sizes = [a.shape[1] * d.shape[1] for a, d in pairs]
+    offsets = [sum(sizes[:k]) for k in range(len(sizes))]
+    # relu'(z_m) per sample: the next layer's input is relu(z_m), positive exactly where z_m > 0.
+    masks = [(a > 0).astype(dtype) for a in inputs[1:]]
+    residual = jnp.zeros((sum(sizes), sum(sizes)), dtype)
+    for l in range(1, len(layers)):
+        p = masks[l - 1][:, :, None] * jnp.eye(masks[l - 1].shape[1], dtype=dtype)  # m = l - 1
+        rd = r[:, None] * deltas[l]  # (B, n_l)
+        n_in = inputs[l].shape[1]
+        for m in range(l - 1, -1, -1):
+            if m < l - 1:  # P_m = diag(relu'(z_m)) W_{m+1} P_{m+1}
+                p = masks[m][:, :, None] * jnp.einsum("qr,irj->iqj", layers[m + 1][0], p)
+            block = jnp.einsum("ik,ip,iqj->jkpq", rd, aug[m], p)  # (n_in, n_l, n_in_m + 1, n_m)
+            block = block.reshape(n_in * deltas[l].shape[1], -1)
+            residual = residual.at[
+                offsets[l] : offsets[l] + block.shape[0], offsets[m] : offsets[m] + sizes[m]
+            ].set(block)
+    residual = residual + residual.T
+    return (2.0 / batch) * (rows.T @ rows + residual)
 
 
 def block_solve_from_matrix(
@@ -408,6 +460,7 @@ def actor_direction_and_info(
     sign: float = -1.0,
     q_taps: TapsFn | None = None,
     piecewise_linear_critic: bool = False,
+    loss_hessian: LossHessianFn | None = None,
 ) -> tuple[PyTree, DirectionInfo]:
     """:func:`actor_direction` plus :class:`DirectionInfo` (``∇θJ`` and the CG residual)."""
     validate_direction_options(curvature, solver, block_size, cg_iters, damping, estimator, sign)
@@ -476,7 +529,10 @@ def actor_direction_and_info(
             layout = leaf_layout(w)
             x = _block_solve_leaves(gn_leaves(), 2.0 / batch, damping, grad_w_j, block_size, layout)
         else:
-            hessian = jax.hessian(loss_l, argnums=1)(theta_flat, w_flat)
+            if loss_hessian is not None:
+                hessian = loss_hessian(w, obs, pi_fn(theta, obs), targets)
+            else:
+                hessian = jax.hessian(loss_l, argnums=1)(theta_flat, w_flat)
             if solver == "exact":
                 x = dense_solve(hessian + damping * jnp.eye(n_w, dtype=dtype), grad_w_j)
             else:
@@ -537,6 +593,7 @@ def actor_direction(
     sign: float = -1.0,
     q_taps: TapsFn | None = None,
     piecewise_linear_critic: bool = False,
+    loss_hessian: LossHessianFn | None = None,
 ) -> PyTree:
     """The actor's ascent direction ``D = ∇θJ + sign · K1 (K2 + damping·I)^-1 ∇wJ``.
 
@@ -568,6 +625,13 @@ def actor_direction(
             Wrong for a smooth activation. Ignored by the other modes. Blocks of 2-8 are then
             solved by the unrolled Cholesky, as FSDDPG's are, instead of the LU solve of the
             formed Hessian's blocks; both give inf/NaN on a block singular in float32.
+        loss_hessian: optional ``loss_hessian(w, obs, act, targets) -> (|w|, |w|)``, the exact
+            ``∂²L/∂w²`` in ``ravel_pytree(w)`` order
+            (:func:`stackrl.core.networks.critic_loss_hessian` for the ReLU critic, from
+            :func:`relu_mlp_loss_hessian`). Where ``curvature="hessian"`` forms the Hessian
+            (``solver="exact"``; ``"block"`` without ``piecewise_linear_critic``) it is used
+            instead of ``jax.hessian``: the same matrix up to rounding, a few matmuls instead of
+            ``|w|`` Hessian-vector products. Ignored otherwise.
 
     Returns:
         A pytree shaped like ``theta``. Feed ``-D`` to a minimizing optimizer.
@@ -591,5 +655,6 @@ def actor_direction(
         sign=sign,
         q_taps=q_taps,
         piecewise_linear_critic=piecewise_linear_critic,
+        loss_hessian=loss_hessian,
     )
     return direction
