@@ -94,7 +94,7 @@ def main() -> None:
         fns = {m: jax.jit(functools.partial(direction, learner, m, cfg.damping)) for m in METHODS}
         hessian = jax.jit(functools.partial(loss_hessian_at, learner))
         for _ in range(args.batches):
-            batch = buffer.sample(rng, (cfg.batch_size,), learner.act_dim)
+            batch = buffer.sample(rng, (cfg.batch_size,), learner.noise_dim)
             if agent.obs_norm.enabled:
                 batch = batch._replace(
                     obs=agent.obs_norm(batch.obs), next_obs=agent.obs_norm(batch.next_obs)

@@ -88,10 +88,11 @@ def hessian_diff(actor, critic, theta, w, obs, y) -> float:
     return rel(jax.jit(critic_loss_hessian)(w, obs, act, y), jax.jit(jax.hessian(loss))(w_flat))
 
 
-def float64_direction(fn, args) -> jax.Array:
+def float32_error(fn, args, d32: jax.Array) -> float:
+    """``|d32 - d64| / |d64|``, with ``d64`` from the same inputs in float64."""
     with jax.enable_x64(True):
         wide = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), args)
-        return flat(fn(*wide))
+        return rel(jnp.asarray(d32, jnp.float64), flat(fn(*wide)))
 
 
 def time_once(fn, args, calls: int) -> float:
@@ -131,7 +132,7 @@ def main() -> None:
                 diff = rel(d_fact, flat(fns["dense"](*call)))
             else:
                 diff = hessian_diff(actor, critic, theta, w, obs, y)
-            err = rel(d_fact.astype(jnp.float64), float64_direction(fns["factored"], call))
+            err = float32_error(fns["factored"], call, d_fact)
             ms = {m: [] for m in modes}
             for _ in range(args.repeats):
                 for m in modes:

@@ -395,21 +395,22 @@ def test_relu_mlp_loss_hessian_equals_jax_hessian(hidden, batch):
     theta, w, obs, y = make_problem(9, hidden=hidden, batch=batch)
     act = pi_fn(theta, obs)
     w_flat, unravel = ravel_pytree(w)
-    want = jax.hessian(lambda v: _relu_loss(unravel(v), obs, act, y))(w_flat)
-    got = q_hessian_relu(w, obs, act, y)
+    want = jax.jit(jax.hessian(lambda v: _relu_loss(unravel(v), obs, act, y)))(w_flat)
+    got = jax.jit(q_hessian_relu)(w, obs, act, y)
     assert np.max(np.abs(got - want)) < 1e-12 * np.max(np.abs(want))
     # The residual terms are there and matter: Gauss-Newton alone is another matrix.
-    rows = jax.vmap(
-        jax.grad(lambda v, o, a: q_fn_relu(unravel(v), o[None], a[None])[0]), in_axes=(None, 0, 0)
+    rows = jax.jit(
+        jax.vmap(
+            jax.grad(lambda v, o, a: q_fn_relu(unravel(v), o[None], a[None])[0]),
+            in_axes=(None, 0, 0),
+        )
     )(w_flat, obs, act)
     gauss_newton = (2.0 / batch) * rows.T @ rows
     assert np.max(np.abs(got - gauss_newton)) > 1e-3 * np.max(np.abs(want))
 
 
-@pytest.mark.parametrize(
-    "solver, block_size, piecewise", [("exact", 1, False), ("block", 2, False)]
-)
-def test_loss_hessian_gives_the_dense_reference_direction(solver, block_size, piecewise):
+@pytest.mark.parametrize("solver, block_size", [("exact", 1), ("block", 2)])
+def test_loss_hessian_gives_the_dense_reference_direction(solver, block_size):
     theta, w, obs, y = make_problem(10, hidden=(4, 4), batch=12)
     for sign, damping in [(-1.0, 1e-5), (1.0, 1e-2)]:
         kw = dict(
@@ -420,6 +421,15 @@ def test_loss_hessian_gives_the_dense_reference_direction(solver, block_size, pi
         # Looser than elsewhere: with damping 1e-5 the solve's condition number amplifies the
         # two Hessians' rounding differences (~1e-16) even in float64.
         assert rel_err(got, want) < 1e-6
+    # The matrix given is the one used (jax.hessian would give the reference again).
+    doubled = actor_direction(
+        q_fn_relu, pi_fn, theta, w, obs, y, loss_hessian=_doubled_hessian, **kw
+    )
+    assert rel_err(doubled, want) > 1e-3
+
+
+def _doubled_hessian(w, obs, act, y):
+    return 2.0 * q_hessian_relu(w, obs, act, y)
 
 
 # Paper size at HalfCheetah's dimensions; a deep net whose layer names Dense_10 < Dense_2 sort
@@ -432,14 +442,22 @@ def test_critic_loss_hessian_equals_jax_hessian_in_w_order(hidden, obs_dim, act_
     obs = jnp.asarray(rng.normal(size=(100, obs_dim)))
     act = jnp.asarray(rng.uniform(-1, 1, size=(100, act_dim)))
     critic = Critic(hidden)
-    w = jax.tree_util.tree_map(
-        lambda x: x.astype(jnp.float64), critic.init(jax.random.PRNGKey(1), obs, act)
-    )
+    w = critic.init(jax.random.PRNGKey(1), obs, act)
+    # Random biases as well (Flax starts them at 0), so no layer of the narrow deep net is dead.
+    w = jax.tree_util.tree_map(lambda x: jnp.asarray(x + rng.normal(size=x.shape), jnp.float64), w)
     y = jnp.asarray(rng.normal(size=100))
     w_flat, unravel = ravel_pytree(w)
-    want = jax.hessian(lambda v: jnp.mean((critic.apply(unravel(v), obs, act) - y) ** 2))(w_flat)
+
+    def q_single(v, o, a):
+        return critic.apply(unravel(v), o[None], a[None])[0]
+
+    loss = jax.jit(jax.hessian(lambda v: jnp.mean((critic.apply(unravel(v), obs, act) - y) ** 2)))
+    want = loss(w_flat)
     got = jax.jit(critic_loss_hessian)(w, obs, act, y)
     assert np.max(np.abs(got - want)) < 1e-10 * np.max(np.abs(want))
+    rows = jax.jit(jax.vmap(jax.grad(q_single), in_axes=(None, 0, 0)))(w_flat, obs, act)
+    gauss_newton = (2.0 / 100) * rows.T @ rows  # the residual terms are there
+    assert np.max(np.abs(got - gauss_newton)) > 1e-3 * np.max(np.abs(want))
     with pytest.raises(ValueError, match="parameters of a Critic"):
         critic_loss_hessian({"params": {"net": w["params"]["net"], "x": 1.0}}, obs, act, y)
 

@@ -88,7 +88,6 @@ def critic_loss_hessian(w, obs: jax.Array, act: jax.Array, targets: jax.Array) -
     """``∂²/∂w² mean_i (Q_w(s_i, a_i) - y_i)^2`` of the ReLU :class:`Critic`, exact, in
     ``ravel_pytree(w)`` order (:func:`stackrl.core.stackelberg.relu_mlp_loss_hessian`)."""
     layers = dense_layers(w)
-    hessian = relu_mlp_loss_hessian(layers, jnp.concatenate([obs, act], axis=-1), targets)
     # Where each entry of w sits in the layer order [vec([W_0; b_0]), vec([W_1; b_1]), ...].
     net, offset = {}, 0
     for i, (kernel, _) in enumerate(layers):
@@ -100,6 +99,7 @@ def critic_loss_hessian(w, obs: jax.Array, act: jax.Array, targets: jax.Array) -
     if jax.tree_util.tree_structure(index) != jax.tree_util.tree_structure(w):
         raise ValueError("critic_loss_hessian needs the parameters of a Critic and nothing else")
     perm = ravel_pytree(index)[0]
+    hessian = relu_mlp_loss_hessian(layers, jnp.concatenate([obs, act], axis=-1), targets)
     return hessian[perm][:, perm]
 
 
