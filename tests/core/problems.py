@@ -76,16 +76,12 @@ def n_params(tree):
 def q_hessian_relu(w, obs, act, targets):
     """``∂²/∂w² mean (q_fn_relu - targets)^2`` from the layer formula, in ``w``'s flat order
     (each layer's ``b`` before its ``w``, as ``ravel_pytree`` orders the keys)."""
-    from stackrl.core.stackelberg import relu_mlp_loss_hessian
+    from jax.flatten_util import ravel_pytree
+
+    from stackrl.core.stackelberg import layer_order_indices, relu_mlp_loss_hessian
 
     layers = [(layer["w"], layer["b"]) for layer in w]
     x = jnp.concatenate([obs, act], axis=-1)
     hessian = relu_mlp_loss_hessian(layers, x, targets)
-    perm, offset = [], 0
-    for kernel, _ in layers:
-        n_in, n_out = kernel.shape
-        perm += list(range(offset + n_in * n_out, offset + (n_in + 1) * n_out))  # bias
-        perm += list(range(offset, offset + n_in * n_out))  # kernel
-        offset += (n_in + 1) * n_out
-    perm = jnp.asarray(perm)
+    perm = ravel_pytree([{"w": k, "b": b} for k, b in layer_order_indices(layers)])[0]
     return hessian[perm][:, perm]

@@ -15,7 +15,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from stackrl.core.stackelberg import LeafFactor, Taps, mlp_taps, relu_mlp_loss_hessian
+from stackrl.core.stackelberg import (
+    LeafFactor,
+    Taps,
+    layer_order_indices,
+    mlp_taps,
+    relu_mlp_loss_hessian,
+)
 
 
 class MLP(nn.Module):
@@ -89,12 +95,10 @@ def critic_loss_hessian(w, obs: jax.Array, act: jax.Array, targets: jax.Array) -
     ``ravel_pytree(w)`` order (:func:`stackrl.core.stackelberg.relu_mlp_loss_hessian`)."""
     layers = dense_layers(w)
     # Where each entry of w sits in the layer order [vec([W_0; b_0]), vec([W_1; b_1]), ...].
-    net, offset = {}, 0
-    for i, (kernel, _) in enumerate(layers):
-        n_in, n_out = kernel.shape
-        idx = offset + jnp.arange((n_in + 1) * n_out).reshape(n_in + 1, n_out)
-        net[f"Dense_{i}"] = {"kernel": idx[:n_in], "bias": idx[n_in]}
-        offset += idx.size
+    net = {
+        f"Dense_{i}": {"kernel": kernel, "bias": bias}
+        for i, (kernel, bias) in enumerate(layer_order_indices(layers))
+    }
     index = {"params": {"net": net}}
     if jax.tree_util.tree_structure(index) != jax.tree_util.tree_structure(w):
         raise ValueError("critic_loss_hessian needs the parameters of a Critic and nothing else")

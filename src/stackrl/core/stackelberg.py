@@ -276,6 +276,19 @@ def mlp_taps(layers, x: jax.Array, activation=jax.nn.relu):
     return out, dx, inputs, deltas
 
 
+def layer_order_indices(layers) -> list[tuple[jax.Array, jax.Array]]:
+    """Per layer, where its kernel ``(n_in, n_out)`` and bias ``(n_out,)`` entries sit in
+    :func:`relu_mlp_loss_hessian`'s layer order; put them in a pytree shaped like the
+    parameters and ``ravel_pytree`` it to get the permutation into that pytree's flat order."""
+    out, offset = [], 0
+    for kernel, _ in layers:
+        n_in, n_out = kernel.shape
+        idx = offset + jnp.arange((n_in + 1) * n_out).reshape(n_in + 1, n_out)
+        out.append((idx[:n_in], idx[n_in]))
+        offset += idx.size
+    return out
+
+
 def relu_mlp_loss_hessian(layers, x: jax.Array, targets: jax.Array) -> jax.Array:
     """The exact Hessian of ``L = mean_i (Q_i - y_i)^2`` in an MLP's parameters, without AD.
 
@@ -301,10 +314,7 @@ def relu_mlp_loss_hessian(layers, x: jax.Array, targets: jax.Array) -> jax.Array
     ones = jnp.ones((batch, 1), dtype)
     aug = [jnp.concatenate([a, ones], axis=1) for a in inputs]  # ã_l, (B, n_in + 1)
     pairs = list(zip(aug, deltas, strict=True))
-    rows = jnp.concatenate(
-        [(a[:, :, None] * d[:, None, :]).reshape(batch, -1) for a, d in pairs],
-        axis=1,
-    )
+    rows = jnp.concatenate([LeafFactor(a, d).rows() for a, d in pairs], axis=1)
     sizes = [a.shape[1] * d.shape[1] for a, d in pairs]
     offsets = [sum(sizes[:k]) for k in range(len(sizes))]
     # relu'(z_m) per sample: the next layer's input is relu(z_m), positive exactly where z_m > 0.
