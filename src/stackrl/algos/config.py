@@ -24,6 +24,10 @@ from stackrl.core.stackelberg import CURVATURES, ESTIMATORS, SOLVERS
 DENSE_HESSIAN_LIMIT = 20_000
 
 
+# Precisions of the actor's direction (Config.direction_dtype).
+DIRECTION_DTYPES = ("float32", "float64")
+
+
 def forms_dense_hessian(cfg: Config) -> bool:
     return cfg.curvature == "hessian" and cfg.solver == "exact"
 
@@ -101,6 +105,9 @@ class Config:
     """Damping added to K2 before solving."""
     sign: float = -1.0
     """Sign of the correction: -1 as Eq. 7 writes it, +1 as the App. I listing computes it."""
+    direction_dtype: str = "float32"
+    """Precision of the actor's direction (∇θJ, curvature, solve): `float32`, or `float64`
+    (networks, critic steps and Adam stay float32; x64 is on inside the update burst only)."""
 
     eval_every: int = 5_000
     """Environment steps between evaluations (a row of progress.csv each)."""
@@ -394,6 +401,9 @@ def validate(cfg: Config) -> None:
             "--estimator=batch-mean is only defined with --curvature=gauss-newton "
             f"(got --curvature={cfg.curvature})"
         )
+    if cfg.direction_dtype not in DIRECTION_DTYPES:
+        choices = ", ".join(DIRECTION_DTYPES)
+        raise ConfigError(f"--direction-dtype={cfg.direction_dtype!r}: choose one of {choices}")
     if cfg.on_divergence not in ("stop", "rollback"):
         raise ConfigError(f"--on-divergence={cfg.on_divergence!r}: choose one of stop, rollback")
     _int(cfg, "max_rollbacks", 0)

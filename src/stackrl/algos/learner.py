@@ -80,7 +80,15 @@ class Learner:
         self.noise_dim = self.act_dim if cfg.target_noise > 0 else 0
         self.actor_tx = optax.adam(cfg.actor_lr)
         self.critic_tx = optax.adam(cfg.critic_lr)
-        self.burst = jax.jit(self._burst, donate_argnums=(0,))
+        self._burst_jit = jax.jit(self._burst, donate_argnums=(0,))
+
+    def burst(self, state: TrainState, batches: Batch):
+        """The jitted :meth:`_burst`, under JAX's x64 mode where the direction is float64
+        (``direction_dtype``): x64 is a tracing-time switch, so every call must be inside it."""
+        if self.cfg.direction_dtype == "float64":
+            with jax.enable_x64(True):
+                return self._burst_jit(state, batches)
+        return self._burst_jit(state, batches)
 
     # -- state ---------------------------------------------------------------------------
     def init(self, key: jax.Array) -> TrainState:
@@ -140,13 +148,24 @@ class Learner:
         critic = optax.apply_updates(state.critic, updates)
         return state._replace(critic=critic, critic_opt=critic_opt), (loss / self.n_critics, y)
 
-    def _actor_step(self, state: TrainState, obs: jax.Array, y: jax.Array):
+    def direction(self, theta: PyTree, w: PyTree, obs: jax.Array, y: jax.Array):
+        """The actor's direction and its :class:`DirectionInfo` for critic ``w``, computed in
+        ``direction_dtype`` and returned in float32 (the parameters' dtype)."""
         cfg = self.cfg
-        w = jax.tree_util.tree_map(lambda x: x[0], state.critic)  # Q1 is the follower
+        wide = cfg.direction_dtype == "float64"
+        if wide:
+            if jax.dtypes.canonicalize_dtype(jnp.float64) != jnp.float64:
+                raise RuntimeError(
+                    "direction_dtype='float64' needs JAX's x64 mode while tracing: call "
+                    "Learner.burst (which switches it on), or trace inside jax.enable_x64(True)"
+                )
+            theta, w, obs, y = jax.tree_util.tree_map(
+                lambda x: x.astype(jnp.float64), (theta, w, obs, y)
+            )
         direction, info = actor_direction_and_info(
             self.q,
             self.pi,
-            state.actor,
+            theta,
             w,
             obs,
             y,
@@ -161,6 +180,16 @@ class Learner:
             piecewise_linear_critic=Critic.piecewise_linear,
             loss_hessian=critic_loss_hessian if Critic.piecewise_linear else None,
         )
+        if wide:
+            direction, info = jax.tree_util.tree_map(
+                lambda x: x.astype(jnp.float32), (direction, info)
+            )
+        return direction, info
+
+    def _actor_step(self, state: TrainState, obs: jax.Array, y: jax.Array):
+        cfg = self.cfg
+        w = jax.tree_util.tree_map(lambda x: x[0], state.critic)  # Q1 is the follower
+        direction, info = self.direction(state.actor, w, obs, y)
         neg = jax.tree_util.tree_map(jnp.negative, direction)
         updates, actor_opt = self.actor_tx.update(neg, state.actor_opt, state.actor)
         actor = optax.apply_updates(state.actor, updates)

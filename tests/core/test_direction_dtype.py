@@ -1,0 +1,133 @@
+"""direction_dtype: the actor's direction in float64 while everything else stays float32."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from stackrl.algos.config import ConfigError, parse_algo_spec, resolve
+from stackrl.algos.learner import Batch, Learner
+from tests.core.reference import reference_direction
+
+OBS, ACT, B = 3, 2, 32
+SMALL = dict(actor_hidden=(8, 8), critic_hidden=(8, 8))
+
+
+def learner(algo="sddpg", dtype="float32"):
+    cfg = resolve(algo, "paper", direction_dtype=dtype, **SMALL)
+    return Learner(cfg, OBS, -np.ones(ACT), np.ones(ACT))
+
+
+def batches(grad_steps, seed=0):
+    """(G, 1, B, ...) float32 transitions, as the agent stacks them."""
+    rng = np.random.default_rng(seed)
+    shape = (grad_steps, 1, B)
+    arrays = (
+        rng.normal(size=(*shape, OBS)),
+        rng.uniform(-1, 1, (*shape, ACT)),
+        rng.normal(size=shape),
+        rng.normal(size=(*shape, OBS)),
+        np.zeros(shape),
+        np.zeros((*shape, 0)),
+    )
+    return Batch(*(jnp.asarray(x, jnp.float32) for x in arrays))
+
+
+def flat(tree):
+    # NumPy, not ravel_pytree: outside x64 that would round a float64 reference to float32.
+    return np.concatenate(
+        [np.asarray(x, np.float64).ravel() for x in jax.tree_util.tree_leaves(tree)]
+    )
+
+
+def rel_err(a, b):
+    return np.linalg.norm(flat(a) - flat(b)) / np.linalg.norm(flat(b))
+
+
+def direction_in(lrn, theta, w, obs, y):
+    with jax.enable_x64(lrn.cfg.direction_dtype == "float64"):
+        return jax.jit(lrn.direction)(theta, w, obs, y)
+
+
+@pytest.mark.parametrize("algo", ["sddpg", "sddpg-bd", "fsddpg"])
+def test_the_float64_direction_is_the_float64_dense_reference(algo):
+    # The learner's float64 direction from float32 parameters, against the dense solve of
+    # jax.hessian (or of the Gauss-Newton matrices) in float64 from the same values: the
+    # learner's three paths (closed-form Hessian, block shortcut, factored Gauss-Newton).
+    # For sddpg the float32 direction misses it by far more, so the check can fail: without
+    # the cast, float64 would be float32.
+    wide, narrow = learner(algo, "float64"), learner(algo, "float32")
+    state = wide.init(jax.random.PRNGKey(1))
+    w = jax.tree_util.tree_map(lambda x: x[0], state.critic)
+    rng = np.random.default_rng(2)
+    obs = jnp.asarray(rng.normal(size=(B, OBS)), jnp.float32)
+    y = jnp.asarray(rng.normal(size=B), jnp.float32)
+
+    d64, info64 = direction_in(wide, state.actor, w, obs, y)
+    assert {x.dtype for x in jax.tree_util.tree_leaves((d64, info64))} == {jnp.dtype(jnp.float32)}
+
+    cfg = wide.cfg
+    with jax.enable_x64(True):
+        as64 = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), (state.actor, w))
+        ref = reference_direction(
+            wide.q,
+            wide.pi,
+            *as64,
+            jnp.asarray(obs, jnp.float64),
+            jnp.asarray(y, jnp.float64),
+            curvature=cfg.curvature,
+            solver=cfg.solver,
+            block_size=cfg.block_size,
+            damping=cfg.damping,
+            estimator=cfg.estimator,
+            sign=cfg.sign,
+        )
+    err64 = rel_err(d64, ref)
+    # float64 up to its cast back to float32 (relative 6e-8 per component; measured 2.1e-8
+    # for sddpg).
+    assert err64 < 2e-7, err64
+    if algo == "sddpg":
+        # The dense solve is ill-conditioned even at initialisation: float32 misses the
+        # reference by 26% here (mujoco.md: rounding in training).
+        err32 = rel_err(direction_in(narrow, state.actor, w, obs, y)[0], ref)
+        assert err32 > 100 * err64, (err64, err32)
+
+
+def test_a_float64_burst_keeps_float32_state_and_changes_the_actor_step_only():
+    # One gradient step from the same state and batch. The critic step comes before the
+    # actor's and does not depend on it: it agrees to float32 rounding (under x64 a few of
+    # Adam's scalars, such as its bias correction, are computed in float64 and rounded:
+    # measured 1.5e-8 at most, weights of order 1). The actor's step differs, by far more:
+    # Adam's first step is about lr * sign(D), and float32 SDDPG's D has other signs.
+    out = {}
+    for dtype in ("float32", "float64"):
+        lrn = learner("sddpg", dtype)
+        state, metrics = lrn.burst(lrn.init(jax.random.PRNGKey(0)), batches(1))
+        out[dtype] = state
+        assert {x.dtype for x in jax.tree_util.tree_leaves(state)} == {
+            jnp.dtype(jnp.float32),
+            jnp.dtype(jnp.int32),
+        }
+        assert all(v.dtype in (jnp.float32, jnp.bool_) for v in metrics.values())
+    critic32, critic64 = flat(out["float32"].critic), flat(out["float64"].critic)
+    np.testing.assert_allclose(critic64, critic32, rtol=0, atol=1e-7)
+    actor_gap = np.max(np.abs(flat(out["float32"].actor) - flat(out["float64"].actor)))
+    assert actor_gap > 1e-4, actor_gap
+
+
+def test_a_float64_direction_traced_without_x64_is_refused():
+    lrn = learner("sddpg", "float64")
+    state = lrn.init(jax.random.PRNGKey(0))
+    with jax.enable_x64(False), pytest.raises(RuntimeError, match="x64"):
+        jax.jit(lrn._burst)(state, batches(1))
+
+
+def test_direction_dtype_is_checked_and_can_be_set_in_a_spec():
+    with pytest.raises(ConfigError, match=r"--direction-dtype='float16': choose one of float32"):
+        resolve("sddpg", "paper", direction_dtype="float16")
+    assert parse_algo_spec("sddpg+direction_dtype=float64") == (
+        "sddpg",
+        {"direction_dtype": "float64"},
+    )
