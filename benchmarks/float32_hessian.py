@@ -7,7 +7,9 @@ buffer). For ``--batches`` batches of the run's batch size drawn from its buffer
 learner's critic step (which gives the TD targets ``y``) and then the actor direction of
 ``sddpg`` (the exact Hessian, dense solve), ``sddpg-bd`` (its blocks) and ``fsddpg``
 (per-sample Gauss-Newton blocks), with the run's damping, in float32 as training computes it
-and in float64 from the same float32 inputs. It prints, per method, the medians over batches of
+by default (``direction_dtype`` float32; a float64 run's checkpoint is read the same way, its
+own setting ignored) and in float64 from the same float32 inputs. It prints, per method, the
+medians over batches of
 
 * ``f32 err``: ``|D32 - D64| / |D64|``;
 * ``cos64`` / ``cos32``: ``cos(D, ∇θJ)`` of the float64 / float32 direction;

@@ -46,6 +46,27 @@ def rel_err(a, b):
     return np.linalg.norm(flat(a) - flat(b)) / np.linalg.norm(flat(b))
 
 
+def equations(jaxpr):
+    """Every equation of a jaxpr, those of its sub-jaxprs (jit, scan, cond...) included."""
+    for eqn in jaxpr.eqns:
+        yield eqn
+        for param in eqn.params.values():
+            for sub in param if isinstance(param, tuple | list) else [param]:
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    yield from equations(inner)
+
+
+def values_of(jaxpr, dtype):
+    """(primitive, shape) of every value of ``dtype`` that an equation produces."""
+    return [
+        (eqn.primitive.name, var.aval.shape)
+        for eqn in equations(jaxpr)
+        for var in eqn.outvars
+        if getattr(var.aval, "dtype", None) == dtype
+    ]
+
+
 def direction_in(lrn, theta, w, obs, y):
     with jax.enable_x64(lrn.cfg.direction_dtype == "float64"):
         return jax.jit(lrn.direction)(theta, w, obs, y)
@@ -84,6 +105,17 @@ def test_the_float64_direction_is_the_float64_dense_reference(algo):
             estimator=cfg.estimator,
             sign=cfg.sign,
         )
+    # Every non-scalar float32 value of the traced direction is a cast back (6 leaves of D,
+    # 6 of ∇θJ, Q): nothing between the casts in and out is float32, on any path. The error
+    # bound alone could not show it for the block and Gauss-Newton paths, whose float32
+    # directions are within 1.3e-7 of the reference here.
+    with jax.enable_x64(True):
+        traced = jax.make_jaxpr(wide.direction)(state.actor, w, obs, y).jaxpr
+    narrow_values = [v for v in values_of(traced, jnp.float32) if v[1] != ()]
+    assert {name for name, _ in narrow_values} == {"convert_element_type"}, narrow_values
+    assert len(narrow_values) == 13
+    assert len(values_of(traced, jnp.float64)) > 100
+
     err64 = rel_err(d64, ref)
     # float64 up to its cast back to float32 (relative 6e-8 per component; measured 2.1e-8
     # for sddpg).
@@ -97,10 +129,11 @@ def test_the_float64_direction_is_the_float64_dense_reference(algo):
 
 def test_a_float64_burst_keeps_float32_state_and_changes_the_actor_step_only():
     # One gradient step from the same state and batch. The critic step comes before the
-    # actor's and does not depend on it: it agrees to float32 rounding (under x64 a few of
-    # Adam's scalars, such as its bias correction, are computed in float64 and rounded:
-    # measured 1.5e-8 at most, weights of order 1). The actor's step differs, by far more:
-    # Adam's first step is about lr * sign(D), and float32 SDDPG's D has other signs.
+    # actor's and does not depend on it: it agrees to float32 rounding (Adam's scalar bias
+    # corrections are float64 under x64 and then rounded: measured 1.5e-8 at most, weights of
+    # order 1; that the critic step is float32 is the test above). The actor's step differs
+    # by far more: Adam's first step is about lr * sign(D), and float32 SDDPG's D has other
+    # signs.
     out = {}
     for dtype in ("float32", "float64"):
         lrn = learner("sddpg", dtype)
@@ -115,6 +148,19 @@ def test_a_float64_burst_keeps_float32_state_and_changes_the_actor_step_only():
     np.testing.assert_allclose(critic64, critic32, rtol=0, atol=1e-7)
     actor_gap = np.max(np.abs(flat(out["float32"].actor) - flat(out["float64"].actor)))
     assert actor_gap > 1e-4, actor_gap
+
+
+def test_the_critic_step_of_a_float64_run_computes_in_float32():
+    # Traced under x64 as the burst is: the only float64 values are scalars (Adam's bias
+    # corrections, 1 - beta**count); every array of the critic step is float32.
+    lrn = learner("sddpg", "float64")
+    with jax.enable_x64(True):
+        state = lrn.init(jax.random.PRNGKey(0))
+        one = jax.tree_util.tree_map(lambda x: x[0, 0], batches(1))
+        traced = jax.make_jaxpr(lrn._critic_step)(state, one).jaxpr
+    wide = values_of(traced, jnp.float64)
+    assert wide, "expected Adam's scalar bias corrections in float64"
+    assert all(shape == () for _, shape in wide), wide
 
 
 def test_a_float64_direction_traced_without_x64_is_refused():

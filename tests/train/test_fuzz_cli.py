@@ -37,6 +37,7 @@ FIELDS = {
     "--curvature": st.sampled_from(["none", "hessian", "gauss-newton", "fisher"]),
     "--solver": st.sampled_from(["exact", "block", "cg", "lu"]),
     "--estimator": st.sampled_from(["per-sample", "batch-mean", "mean"]),
+    "--direction-dtype": st.sampled_from(["float32", "float64", "float16"]),
     "--on-divergence": st.sampled_from(["stop", "rollback", "pray"]),
     "--env": st.sampled_from(["InvertedPendulum-v5", "CartPole-v1", "Nope-v0"]),
     "--bogus-flag": st.just("1"),

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import stackrl
-from stackrl.algos.config import ALGOS
+from stackrl.algos.config import ALGOS, ConfigError
 from tests.train.helpers import FAST as FAST_KW
 from tests.train.helpers import fast_agent, leaves, read_rows
 
@@ -127,6 +127,27 @@ def test_a_format_1_checkpoint_with_a_prng_key_in_the_state_resumes(tmp_path, mo
     assert second.step == 1000
     assert_same_state(first, second)
     second.learn(1500)  # and it trains on
+
+
+def test_a_checkpoint_older_than_a_field_resumes_only_with_its_default(tmp_path):
+    # A checkpoint written before direction_dtype existed ran in float32: resuming it in
+    # float64 is a changed configuration, refused; with the default it resumes.
+    import pickle
+
+    first = fast_agent(seed=2)
+    first.attach(tmp_path / "run")
+    first.learn(1000)
+    path = tmp_path / "run" / "checkpoint" / "state.pkl"
+    snap = pickle.loads(path.read_bytes())
+    del snap["config"]["direction_dtype"]
+    path.write_bytes(pickle.dumps(snap))
+    wide = fast_agent(seed=2, direction_dtype="float64")
+    with pytest.raises(ConfigError, match=r"'direction_dtype': \('float32', 'float64'\)"):
+        wide.attach(tmp_path / "run", resume=True)
+    second = fast_agent(seed=2)
+    second.attach(tmp_path / "run", resume=True)
+    assert second.step == 1000
+    assert_same_state(first, second)
 
 
 def test_resume_at_an_episode_boundary_is_exact(tmp_path):

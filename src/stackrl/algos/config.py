@@ -18,7 +18,8 @@ from typing import Any
 from stackrl.core.stackelberg import CURVATURES, ESTIMATORS, SOLVERS
 
 # The dense |w| x |w| Hessian (hessian curvature with the exact solver) is refused above this
-# many critic parameters: 4|w|² bytes and |w| Hessian-vector products per update. The block
+# many critic parameters: 4|w|² bytes (8|w|² with direction_dtype float64) and |w|
+# Hessian-vector products per update. The block
 # solver needs no Hessian: the learner's critic is a ReLU MLP, whose Hessian blocks inside
 # each array are Gauss-Newton blocks (stackrl.core.stackelberg, `piecewise_linear_critic`).
 DENSE_HESSIAN_LIMIT = 20_000
@@ -107,7 +108,7 @@ class Config:
     """Sign of the correction: -1 as Eq. 7 writes it, +1 as the App. I listing computes it."""
     direction_dtype: str = "float32"
     """Precision of the actor's direction (∇θJ, curvature, solve): `float32`, or `float64`
-    (networks, critic steps and Adam stay float32; x64 is on inside the update burst only)."""
+    (stored parameters, critic steps and Adam stay float32; x64 is on in the burst only)."""
 
     eval_every: int = 5_000
     """Environment steps between evaluations (a row of progress.csv each)."""

@@ -171,8 +171,9 @@ def cmd_sweep(args: list[str]) -> int:
         results = run_local(runs, ns.workers)
     else:
         results = run_ray(runs, ns.address)
+    width = max([16, *(len(r.algo) for r in runs)])
     for r, status in zip(runs, results, strict=True):
-        print(f"{r.env:<28} {r.algo:<16} seed {r.seed:<4} {status}")
+        print(f"{r.env:<28} {r.algo:<{width}} seed {r.seed:<4} {status}")
     failed = sum(s.startswith("failed") for s in results)
     print(f"{len(runs)} runs: {len(runs) - failed} ok, {failed} failed")
     return 1 if failed else 0

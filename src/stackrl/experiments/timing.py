@@ -76,7 +76,8 @@ def cmd_time(args: list[str]) -> int:
     if ns.reference not in algos:
         algos = [ns.reference, *algos]
     rows = []
-    print(f"{'environment':<28} {'algo':<24} {'s/episode':>10} {'/ ' + ns.reference:>12}")
+    width = max([24, *(len(a) for a in algos)])  # algorithm specs can be long
+    print(f"{'environment':<28} {'algo':<{width}} {'s/episode':>10} {'/ ' + ns.reference:>12}")
     for env in envs:
         per_algo = {}
         for algo in algos:
@@ -84,13 +85,13 @@ def cmd_time(args: list[str]) -> int:
             try:
                 times = seconds_per_episode(name, env, ns.episodes, ns.preset, **overrides)
             except TrainingDiverged as exc:  # no time for it; the others still count
-                print(f"{env:<28} {algo:<24} {'diverged':>10}  ({exc})", flush=True)
+                print(f"{env:<28} {algo:<{width}} {'diverged':>10}  ({exc})", flush=True)
                 times = [math.nan]
             per_algo[algo] = statistics.median(times)
         ref = per_algo[ns.reference]
         for algo in algos:
             sec = per_algo[algo]
-            print(f"{env:<28} {algo:<24} {sec:>10.3f} {sec / ref:>12.2f}", flush=True)
+            print(f"{env:<28} {algo:<{width}} {sec:>10.3f} {sec / ref:>12.2f}", flush=True)
             rows.append(f"{env},{algo},{sec!r},{sec / ref!r}")
     if ns.out is not None:
         text = f"env,algo,seconds_per_episode,ratio_to_{ns.reference}\n" + "\n".join(rows) + "\n"

@@ -141,9 +141,10 @@ class Agent:
         n_w = sum(int(x.size) for x in jax.tree_util.tree_leaves(self.state.critic))
         n_w //= self.learner.n_critics
         if forms_dense_hessian(cfg) and n_w > DENSE_HESSIAN_LIMIT:
+            nbytes = 8 if cfg.direction_dtype == "float64" else 4
             raise ConfigError(
                 f"--curvature=hessian --solver={cfg.solver} forms the dense Hessian of the "
-                f"critic's {n_w} parameters ({4 * n_w**2 / 1e9:.1f} GB); allowed up to "
+                f"critic's {n_w} parameters ({nbytes * n_w**2 / 1e9:.1f} GB); allowed up to "
                 f"{DENSE_HESSIAN_LIMIT} parameters: use --solver=cg, or --solver=block (the "
                 "block diagonal: SDDPG-BD, another method), or smaller --critic-hidden"
             )
@@ -524,6 +525,9 @@ class Agent:
                 self.cfg, actor_lr=saved["actor_lr"], damping=saved["damping"]
             )
             self.learner = self._build_learner()
+        # A field newer than the checkpoint was its default when the checkpoint was written.
+        defaults = {f.name: f.default for f in dataclasses.fields(Config)}
+        saved = {**{k: defaults[k] for k in given if k not in saved}, **saved}
         diff = {
             k: (saved[k], given.get(k))
             for k in saved
