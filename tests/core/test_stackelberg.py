@@ -209,7 +209,8 @@ def test_paper_sized_case_matches_dense_reference(mode):
 
 @pytest.mark.parametrize("mode", MODES[1:], ids=mode_id)
 def test_jit_and_vmap_over_seeds_equal_plain_calls(mode):
-    problems = [make_problem(s, batch=8) for s in range(3)]
+    # Two seeds: the eager calls (the reference here) are most of this test's time.
+    problems = [make_problem(s, batch=8) for s in range(2)]
     kw = dict(mode, block_size=2, cg_iters=3, damping=1e-3)
 
     def direction(theta, w, obs, y):

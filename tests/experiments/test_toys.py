@@ -253,7 +253,10 @@ def test_cli_toy_all_methods(tmp_path):
     assert (out / "distance.png").exists()
 
 
-def test_cli_toy_rate(tmp_path, capsys):
+def test_cli_toy_rate(tmp_path, capsys, monkeypatch):
+    # The command's wiring and files, for two of the three methods; every method's analysis is
+    # test_rate_analysis_at_the_optima's (the third method was about 40% of this test's time).
+    monkeypatch.setattr(toys, "METHODS", ("ddpg", "fsddpg"))
     assert main(["toy-rate", "--example", "2", "--out", str(tmp_path)]) == 0
     text = capsys.readouterr().out
     assert "1-v/2psi" in text and "fsddpg" in text
