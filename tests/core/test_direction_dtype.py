@@ -13,6 +13,8 @@ from tests.core.reference import reference_direction
 
 OBS, ACT, B = 3, 2, 32
 SMALL = dict(actor_hidden=(8, 8), critic_hidden=(8, 8))
+# The config fields that are options of the direction.
+OPTIONS = ("curvature", "solver", "block_size", "damping", "estimator", "sign")
 
 
 def learner(algo="sddpg", dtype="float32"):
@@ -98,12 +100,7 @@ def test_the_float64_direction_is_the_float64_dense_reference(algo):
             *as64,
             jnp.asarray(obs, jnp.float64),
             jnp.asarray(y, jnp.float64),
-            curvature=cfg.curvature,
-            solver=cfg.solver,
-            block_size=cfg.block_size,
-            damping=cfg.damping,
-            estimator=cfg.estimator,
-            sign=cfg.sign,
+            **{k: getattr(cfg, k) for k in OPTIONS},
         )
     # Every non-scalar float32 value of the traced direction is a cast back (6 leaves of D,
     # 6 of ∇θJ, Q): nothing between the casts in and out is float32, on any path. The error
