@@ -85,3 +85,14 @@ def q_hessian_relu(w, obs, act, targets):
     hessian = relu_mlp_loss_hessian(layers, x, targets)
     perm = ravel_pytree([{"w": k, "b": b} for k, b in layer_order_indices(layers)])[0]
     return hessian[perm][:, perm]
+
+
+def equations(jaxpr):
+    """Every equation of a jaxpr, those of its sub-jaxprs (jit, scan, cond...) included."""
+    for eqn in jaxpr.eqns:
+        yield eqn
+        for param in eqn.params.values():
+            for sub in param if isinstance(param, tuple | list) else [param]:
+                inner = getattr(sub, "jaxpr", sub)
+                if hasattr(inner, "eqns"):
+                    yield from equations(inner)

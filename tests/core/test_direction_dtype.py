@@ -9,6 +9,7 @@ import pytest
 
 from stackrl.algos.config import ConfigError, parse_algo_spec, resolve
 from stackrl.algos.learner import Batch, Learner
+from tests.core.problems import equations
 from tests.core.reference import reference_direction
 
 OBS, ACT, B = 3, 2, 32
@@ -46,17 +47,6 @@ def flat(tree):
 
 def rel_err(a, b):
     return np.linalg.norm(flat(a) - flat(b)) / np.linalg.norm(flat(b))
-
-
-def equations(jaxpr):
-    """Every equation of a jaxpr, those of its sub-jaxprs (jit, scan, cond...) included."""
-    for eqn in jaxpr.eqns:
-        yield eqn
-        for param in eqn.params.values():
-            for sub in param if isinstance(param, tuple | list) else [param]:
-                inner = getattr(sub, "jaxpr", sub)
-                if hasattr(inner, "eqns"):
-                    yield from equations(inner)
 
 
 def values_of(jaxpr, dtype):

@@ -12,6 +12,7 @@ from jax.flatten_util import ravel_pytree
 
 from stackrl.core import stackelberg
 from tests.core.problems import (
+    equations,
     make_problem,
     n_params,
     pi_fn,
@@ -465,15 +466,7 @@ def test_critic_loss_hessian_equals_jax_hessian_in_w_order(hidden, obs_dim, act_
 
 def _shapes(jaxpr) -> set[tuple[int, ...]]:
     """Every value's shape in ``jaxpr`` and the jaxprs nested in its equations."""
-    out = set()
-    for eqn in jaxpr.eqns:
-        out.update(tuple(v.aval.shape) for v in eqn.outvars)
-        for param in eqn.params.values():
-            for sub in param if isinstance(param, tuple | list) else [param]:
-                inner = getattr(sub, "jaxpr", sub)
-                if hasattr(inner, "eqns"):
-                    out |= _shapes(inner)
-    return out
+    return {tuple(v.aval.shape) for eqn in equations(jaxpr) for v in eqn.outvars}
 
 
 @pytest.mark.parametrize("algo, forms_hessian", [("sddpg-bd", False), ("sddpg", True)])

@@ -141,7 +141,7 @@ class Agent:
         n_w = sum(int(x.size) for x in jax.tree_util.tree_leaves(self.state.critic))
         n_w //= self.learner.n_critics
         if forms_dense_hessian(cfg) and n_w > DENSE_HESSIAN_LIMIT:
-            nbytes = 8 if cfg.direction_dtype == "float64" else 4
+            nbytes = np.dtype(cfg.direction_dtype).itemsize
             raise ConfigError(
                 f"--curvature=hessian --solver={cfg.solver} forms the dense Hessian of the "
                 f"critic's {n_w} parameters ({nbytes * n_w**2 / 1e9:.1f} GB); allowed up to "
