@@ -209,21 +209,25 @@ def test_paper_sized_case_matches_dense_reference(mode):
 
 
 @pytest.mark.parametrize("mode", MODES[1:], ids=mode_id)
-def test_jit_and_vmap_over_seeds_equal_plain_calls(mode):
-    # Two seeds: the eager calls (the reference here) are most of this test's time.
+def test_jit_and_vmap_over_seeds_equal_jitted_and_plain_calls(mode):
+    # vmap over two problems against the jitted calls, in every mode. The jitted function is
+    # what every other test here checks against the dense reference; an eager call compiles
+    # each primitive on its first use (15 s for the exact Hessian here), so the jitted call
+    # equals the eager one is checked in one mode, on a path the others share.
     problems = [make_problem(s, batch=8) for s in range(2)]
     kw = dict(mode, block_size=2, cg_iters=3, damping=1e-3)
 
     def direction(theta, w, obs, y):
         return stackelberg.actor_direction(q_fn, pi_fn, theta, w, obs, y, **kw)
 
-    plain = [direction(*p) for p in problems]
     jitted = jax.jit(direction)
-    for p, want in zip(problems, plain, strict=True):
-        assert rel_err(jitted(*p), want) < 1e-9
+    singles = [jitted(*p) for p in problems]
+    assert rel_err(singles[0], singles[1]) > 1e-3  # two different problems
+    if mode == dict(curvature="gauss-newton", solver="block", estimator="per-sample"):
+        assert rel_err(singles[0], direction(*problems[0])) < 1e-9
     stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *problems)
     batched = jax.jit(jax.vmap(direction))(*stacked)
-    for i, want in enumerate(plain):
+    for i, want in enumerate(singles):
         assert rel_err(jax.tree_util.tree_map(lambda x, i=i: x[i], batched), want) < 1e-9
 
 
@@ -308,37 +312,36 @@ def test_factored_gauss_newton_rejects_taps_of_the_wrong_shape():
 
 # Blocks on the diagonal (1), inside a row of a kernel (2 divides the 4 hidden units), across
 # rows (3 does not), and one block per array (64 exceeds every array's size); per-sample rows
-# vmapped or factored (taps); B < |w| and B > |w|.
+# vmapped or factored (taps); B < |w| and B > |w|; both signs, each with or without taps.
 @pytest.mark.parametrize(
-    "with_taps, batch, block_size, hidden",
+    "with_taps, batch, block_size, hidden, sign, damping",
     [
-        (False, 8, 1, (4,)),
-        (False, 40, 3, (4, 4)),
-        (True, 8, 2, (4, 4)),
-        (True, 8, 3, (4,)),
-        (True, 40, 1, (4, 4)),
-        (True, 40, 64, (4,)),
+        (False, 8, 1, (4,), -1.0, 1e-5),
+        (False, 40, 3, (4, 4), 1.0, 1e-2),
+        (True, 8, 2, (4, 4), -1.0, 1e-5),
+        (True, 8, 3, (4,), 1.0, 1e-2),
+        (True, 40, 1, (4, 4), 1.0, 1e-2),
+        (True, 40, 64, (4,), -1.0, 1e-5),
     ],
 )
 def test_piecewise_linear_critic_hessian_blocks_match_dense_reference(
-    with_taps, batch, block_size, hidden
+    with_taps, batch, block_size, hidden, sign, damping
 ):
     # A ReLU critic: the blocks of the exact Hessian inside each array are Gauss-Newton
     # blocks, so SDDPG-BD needs no |w| x |w| Hessian (stackelberg's module docstring). Two
     # hidden layers: a first layer's arrays reach Q through two ReLU layers.
     theta, w, obs, y = make_problem(8, batch=batch, hidden=hidden)
     taps = q_taps_relu if with_taps else None
-    for sign, damping in [(-1.0, 1e-5), (1.0, 1e-2)]:
-        kw = dict(
-            curvature="hessian", solver="block", block_size=block_size, damping=damping, sign=sign
-        )
-        want = reference_direction(q_fn_relu, pi_fn, theta, w, obs, y, **kw)
-        got = actor_direction(
-            q_fn_relu, pi_fn, theta, w, obs, y, piecewise_linear_critic=True, q_taps=taps, **kw
-        )
-        assert rel_err(got, want) < 1e-9
-        dense = actor_direction(q_fn_relu, pi_fn, theta, w, obs, y, q_taps=taps, **kw)
-        assert rel_err(got, dense) < 1e-9
+    kw = dict(
+        curvature="hessian", solver="block", block_size=block_size, damping=damping, sign=sign
+    )
+    want = reference_direction(q_fn_relu, pi_fn, theta, w, obs, y, **kw)
+    got = actor_direction(
+        q_fn_relu, pi_fn, theta, w, obs, y, piecewise_linear_critic=True, q_taps=taps, **kw
+    )
+    assert rel_err(got, want) < 1e-9
+    dense = actor_direction(q_fn_relu, pi_fn, theta, w, obs, y, q_taps=taps, **kw)
+    assert rel_err(got, dense) < 1e-9
     dpg = actor_direction(q_fn_relu, pi_fn, theta, w, obs, y, curvature="none")
     assert rel_err(got, dpg) > 1e-3  # the correction is not negligible here
 

@@ -1,4 +1,4 @@
-"""Tiny sweeps: 2 algos x 1 env x 2 seeds, local and on a local Ray cluster; skip and resume."""
+"""Tiny sweeps of two runs, local and on a local Ray cluster: run, skip, resume."""
 
 from __future__ import annotations
 
@@ -13,37 +13,49 @@ TRAIN = ["--", "--start-steps", "100", "--update-after", "100", "--eval-every", 
 TRAIN += ["--eval-episodes", "1", "--no-tensorboard"]
 
 
-def sweep(out, backend, steps=300, extra=()):
-    args = ["sweep", "--algos", "td3,fstd3", "--envs", "InvertedPendulum-v5", "--seeds", "0-1"]
+def sweep(out, backend, algos, seeds, steps=150):
+    args = ["sweep", "--algos", algos, "--envs", "InvertedPendulum-v5", "--seeds", seeds]
     args += ["--steps", str(steps), "--out", str(out), "--backend", backend, "--workers", "2"]
-    return main([*args, *extra, *TRAIN])
+    return main([*args, *TRAIN])
 
 
-@pytest.mark.parametrize("backend", ["local", "ray"])
-def test_sweep_runs_skips_and_resumes(tmp_path, capsys, backend):
-    if backend == "ray":
-        ray = pytest.importorskip("ray")
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+def run_dirs(out):
+    return sorted(p.relative_to(out).as_posix() for p in out.glob("*/*/seed-*") if p.is_dir())
+
+
+def test_local_sweep_runs_skips_and_resumes(tmp_path, capsys):
+    out = tmp_path / "sweep"
+    # TD3 at the paper preset, as in most of the suite: its compiled update is in the cache.
+    assert sweep(out, "local", "td3", "0-1") == 0  # two runs at once (--workers 2)
+    assert run_dirs(out) == ["InvertedPendulum-v5/td3/seed-0", "InvertedPendulum-v5/td3/seed-1"]
+    runs = [out / r for r in run_dirs(out)]
+    assert all(finished_steps(r) == 150 for r in runs)
+    capsys.readouterr()
+    assert sweep(out, "local", "td3", "0-1") == 0  # all finished: skipped
+    assert capsys.readouterr().out.count("skipped") == 2
+    assert sweep(out, "local", "td3", "0-1", steps=300) == 0  # longer: both resume at 150
+    for r in runs:
+        assert [row["step"] for row in read_rows(r / "progress.csv")] == ["150", "300"]
+
+
+def test_ray_sweep_runs_a_seed_group_and_skips_it(tmp_path, capsys):
+    # Skipping and resuming are execute()'s, shared by both backends (the local test resumes);
+    # here one Ray task runs a group's two seeds one after the other.
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         out = tmp_path / "sweep"
-        assert sweep(out, backend, steps=150) == 0
-        runs = sorted(p for p in out.glob("*/*/seed-*") if p.is_dir())
-        assert [r.relative_to(out).as_posix() for r in runs] == [
+        assert sweep(out, "ray", "fstd3", "0-1") == 0
+        assert run_dirs(out) == [
             "InvertedPendulum-v5/fstd3/seed-0",
             "InvertedPendulum-v5/fstd3/seed-1",
-            "InvertedPendulum-v5/td3/seed-0",
-            "InvertedPendulum-v5/td3/seed-1",
         ]
-        assert all(finished_steps(r) == 150 for r in runs)
+        assert all(finished_steps(out / r) == 150 for r in run_dirs(out))
         capsys.readouterr()
-        assert sweep(out, backend, steps=150) == 0  # all finished: skipped
-        assert capsys.readouterr().out.count("skipped") == 4
-        assert sweep(out, backend, steps=300) == 0  # longer: every run resumes from 150
-        for r in runs:
-            assert [row["step"] for row in read_rows(r / "progress.csv")] == ["150", "300"]
+        assert sweep(out, "ray", "fstd3", "0-1") == 0
+        assert capsys.readouterr().out.count("skipped") == 2
     finally:
-        if backend == "ray":
-            ray.shutdown()
+        ray.shutdown()
 
 
 def test_seed_parsing_and_bad_sweeps(tmp_path, capsys):
