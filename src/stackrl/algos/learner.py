@@ -7,6 +7,7 @@ Stackelberg preset only changes the options passed to
 
 from __future__ import annotations
 
+import contextlib
 from typing import Any, NamedTuple
 
 import jax
@@ -85,10 +86,9 @@ class Learner:
     def burst(self, state: TrainState, batches: Batch):
         """The jitted :meth:`_burst`, under JAX's x64 mode where the direction is float64
         (``direction_dtype``): x64 is a tracing-time switch, so every call must be inside it."""
-        if self.cfg.direction_dtype == "float64":
-            with jax.enable_x64(True):
-                return self._burst_jit(state, batches)
-        return self._burst_jit(state, batches)
+        float64 = self.cfg.direction_dtype == "float64"
+        with jax.enable_x64(True) if float64 else contextlib.nullcontext():
+            return self._burst_jit(state, batches)
 
     # -- state ---------------------------------------------------------------------------
     def init(self, key: jax.Array) -> TrainState:
