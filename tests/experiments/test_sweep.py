@@ -33,9 +33,12 @@ def test_local_sweep_runs_skips_and_resumes(tmp_path, capsys):
     capsys.readouterr()
     assert sweep(out, "local", "td3", "0-1") == 0  # all finished: skipped
     assert capsys.readouterr().out.count("skipped") == 2
+    first = [read_rows(r / "progress.csv") for r in runs]
     assert sweep(out, "local", "td3", "0-1", steps=300) == 0  # longer: both resume at 150
-    for r in runs:
-        assert [row["step"] for row in read_rows(r / "progress.csv")] == ["150", "300"]
+    for r, before in zip(runs, first, strict=True):
+        rows = read_rows(r / "progress.csv")
+        assert [row["step"] for row in rows] == ["150", "300"]
+        assert rows[0] == before[0]  # kept, wall_time included: resumed, not rerun from 0
 
 
 def test_ray_sweep_runs_a_seed_group_and_skips_it(tmp_path, capsys):
