@@ -492,7 +492,9 @@ def test_only_the_exact_hessian_solver_is_refused_for_its_size():
     # The dense-Hessian limit (agent.py) applies where the Hessian is formed: SDDPG's exact
     # solve. SDDPG-BD (block) and SDDPG-CG (Hessian-vector products) train at any size.
     from stackrl.algos.config import forms_dense_hessian, resolve
+    from stackrl.core.networks import Critic
 
+    assert Critic.piecewise_linear  # the rule below assumes it (forms_dense_hessian)
     assert forms_dense_hessian(resolve("sddpg", "standard"))
     assert forms_dense_hessian(resolve("std3", "paper"))
     assert not forms_dense_hessian(resolve("sddpg-bd", "standard"))

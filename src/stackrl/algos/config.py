@@ -30,6 +30,9 @@ DIRECTION_DTYPES = ("float32", "float64")
 
 
 def forms_dense_hessian(cfg: Config) -> bool:
+    """Whether the learner forms the |w| x |w| critic-loss Hessian: the exact solve only. The
+    block solve takes the Gauss-Newton blocks instead because stackrl's critic is piecewise
+    linear (``Critic.piecewise_linear``, ReLU); a smooth critic would form it there too."""
     return cfg.curvature == "hessian" and cfg.solver == "exact"
 
 
