@@ -26,7 +26,8 @@ format: $(VENV)
 	$(BIN)/ruff check --fix src tests benchmarks
 
 # The suite on one pytest-xdist worker per logical CPU, at most TEST_MAXPROCS (TEST_WORKERS=0:
-# one process, as plain `pytest` does).
+# one process, as plain `pytest` does). STACKRL_TEST_CPU_LOG=FILE make test appends each test's
+# CPU seconds, start, end and worker to FILE (tests/conftest.py), to see where the time goes.
 TEST_WORKERS ?= logical
 TEST_MAXPROCS ?= 4
 

@@ -81,3 +81,33 @@ class SequenceObsEnv(DictObsEnv):
 for _name, _cls in [("StackrlDictObs-v0", DictObsEnv), ("StackrlSequenceObs-v0", SequenceObsEnv)]:
     if _name not in gym.registry:
         gym.register(_name, entry_point=_cls)
+
+
+# Where the suite's CPU goes: with STACKRL_TEST_CPU_LOG=PATH each test appends a line
+# "cpu_seconds<TAB>start<TAB>end<TAB>worker<TAB>nodeid" to PATH: the user + system time of
+# the test's process and of the children it waited for, and its wall-clock start and end
+# (Unix time) on its pytest-xdist worker. Unlike --durations' wall time, the CPU time does not
+# grow when another worker shares the cores, so cuts can be judged on a noisy machine; the
+# start and end times show when a worker sat idle.
+_cpu_log = os.environ.get("STACKRL_TEST_CPU_LOG")
+if _cpu_log:
+    import resource
+    import time
+
+    def _cpu_seconds() -> float:
+        s, c = (
+            resource.getrusage(resource.RUSAGE_SELF),
+            resource.getrusage(resource.RUSAGE_CHILDREN),
+        )
+        return s.ru_utime + s.ru_stime + c.ru_utime + c.ru_stime
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        cpu, start = _cpu_seconds(), time.time()
+        yield
+        worker = os.environ.get("PYTEST_XDIST_WORKER", "main")
+        with open(_cpu_log, "a") as f:
+            f.write(
+                f"{_cpu_seconds() - cpu:.2f}\t{start:.2f}\t{time.time():.2f}\t{worker}"
+                f"\t{item.nodeid}\n"
+            )
