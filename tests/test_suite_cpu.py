@@ -1,0 +1,62 @@
+"""STACKRL_TEST_CPU_LOG (tests/conftest.py) and its reader, benchmarks/suite_cpu.py."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _suite_cpu():
+    spec = importlib.util.spec_from_file_location("suite_cpu", ROOT / "benchmarks/suite_cpu.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_log_has_a_line_per_test_and_the_reader_sums_it(tmp_path):
+    # A two-test file run with this suite's conftest as a plugin (the hook is set up when the
+    # conftest is imported with the variable set, so it takes a process of its own).
+    (tmp_path / "test_two.py").write_text("def test_a():\n    pass\n\n\ndef test_b():\n    pass\n")
+    log = tmp_path / "cpu.log"
+    env = {**os.environ, "STACKRL_TEST_CPU_LOG": str(log), "PYTHONPATH": str(ROOT)}
+    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "tests.conftest"]
+    subprocess.run(
+        [*cmd, str(tmp_path / "test_two.py")],
+        cwd=tmp_path,
+        env=env,
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
+    suite_cpu = _suite_cpu()
+    rows = suite_cpu.read(str(log))
+    assert [r[4].rsplit("::", 1)[1] for r in rows] == ["test_a", "test_b"]
+    assert all(r[0] >= 0.0 and r[2] >= r[1] and r[3] == "main" for r in rows)
+    # Two rows by hand: the cases of one function are summed.
+    end = rows[-1][2]
+    with open(log, "a") as f:
+        f.write(f"2.50\t{end}\t{end + 3}\tgw0\ttests/a.py::test_x[1]\n")
+        f.write(f"1.50\t{end}\t{end + 1}\tgw0\ttests/a.py::test_x[2]\n")
+    text = suite_cpu.summary(suite_cpu.read(str(log)))
+    assert text.startswith("4 tests")
+    (line,) = [ln for ln in text.splitlines() if ln.endswith("  tests/a.py::test_x")]
+    assert line.split()[0] == "4.0" and line.split()[2] == "2"
+    assert suite_cpu.main([str(log)]) == 0
+
+
+def test_the_reader_refuses_a_malformed_log(tmp_path, capsys):
+    bad = tmp_path / "bad.log"
+    bad.write_text("1.0\tgw0\n")
+    suite_cpu = _suite_cpu()
+    assert suite_cpu.main([str(bad)]) == 2
+    assert "bad.log:1 has 2 fields, expected 5" in capsys.readouterr().err
+    assert suite_cpu.main([str(tmp_path / "missing.log")]) == 2
+    with pytest.raises(SystemExit):
+        suite_cpu.main([str(bad), "--top", "0"])
