@@ -81,15 +81,17 @@ def mode_id(mode):
 
 @pytest.mark.parametrize("mode", MODES, ids=mode_id)
 @pytest.mark.parametrize("batch", BATCHES)
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_property1_matches_dense_reference(mode, batch, seed):
-    theta, w, obs, y = make_problem(seed, batch=batch)
-    assert (batch < n_params(w)) == (batch == 8)
-    for block_size, sign, damping in [(1, -1.0, 1e-5), (3, 1.0, 1e-2)]:
-        kw = dict(mode, block_size=block_size, cg_iters=4, damping=damping, sign=sign)
-        got = actor_direction(q_fn, pi_fn, theta, w, obs, y, **kw)
-        want = reference_direction(q_fn, pi_fn, theta, w, obs, y, **kw)
-        assert rel_err(got, want) < 1e-6, kw
+def test_property1_matches_dense_reference(mode, batch):
+    # The seeds in one test, not parametrized: the second and third reuse the first's compiled
+    # programs, which pytest-xdist could otherwise send to another worker to compile again.
+    for seed in [0, 1, 2]:
+        theta, w, obs, y = make_problem(seed, batch=batch)
+        assert (batch < n_params(w)) == (batch == 8)
+        for block_size, sign, damping in [(1, -1.0, 1e-5), (3, 1.0, 1e-2)]:
+            kw = dict(mode, block_size=block_size, cg_iters=4, damping=damping, sign=sign)
+            got = actor_direction(q_fn, pi_fn, theta, w, obs, y, **kw)
+            want = reference_direction(q_fn, pi_fn, theta, w, obs, y, **kw)
+            assert rel_err(got, want) < 1e-6, (seed, kw)
 
 
 @pytest.mark.parametrize("curvature", ["hessian", "gauss-newton"])
@@ -124,50 +126,56 @@ def test_property2_block_of_whole_array_and_long_cg_equal_exact(curvature, batch
     assert rel_err(per_array, want) < 1e-9
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_property3_gauss_newton_exact_vanishes_when_w_overparameterizes_batch(seed):
-    theta, w, obs, y = make_problem(seed, batch=8)
-    assert n_params(w) >= 8
-    dpg = flat(actor_direction(q_fn, pi_fn, theta, w, obs, y, curvature="none"))
-    norms = []
-    for damping in [1e-2, 1e-5, 1e-8, 1e-11]:
-        d = flat(
-            actor_direction(
-                q_fn,
-                pi_fn,
-                theta,
-                w,
-                obs,
-                y,
-                curvature="gauss-newton",
-                solver="exact",
-                damping=damping,
+def test_property3_gauss_newton_exact_vanishes_when_w_overparameterizes_batch():
+    for seed in [0, 1, 2]:  # one test: the seeds reuse the compiled programs
+        theta, w, obs, y = make_problem(seed, batch=8)
+        assert n_params(w) >= 8
+        dpg = flat(actor_direction(q_fn, pi_fn, theta, w, obs, y, curvature="none"))
+        norms = []
+        for damping in [1e-2, 1e-5, 1e-8, 1e-11]:
+            d = flat(
+                actor_direction(
+                    q_fn,
+                    pi_fn,
+                    theta,
+                    w,
+                    obs,
+                    y,
+                    curvature="gauss-newton",
+                    solver="exact",
+                    damping=damping,
+                )
             )
-        )
-        norms.append(np.linalg.norm(d) / np.linalg.norm(dpg))
-    assert norms[-1] < 1e-6
-    assert all(a > b for a, b in zip(norms, norms[1:], strict=False)), norms
+            norms.append(np.linalg.norm(d) / np.linalg.norm(dpg))
+        assert norms[-1] < 1e-6, seed
+        assert all(a > b for a, b in zip(norms, norms[1:], strict=False)), (seed, norms)
+
+
+def _mean_q(theta, w, obs):
+    return jnp.mean(q_fn(w, obs, pi_fn(theta, obs)))
 
 
 @pytest.mark.parametrize("batch", BATCHES)
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_property4_listing_is_rescaled_dpg_and_matches_transcription(batch, seed):
-    theta, w, obs, y = make_problem(seed, batch=batch)
-    listing = dict(
-        curvature="gauss-newton",
-        estimator="batch-mean",
-        solver="block",
-        block_size=1,
-        damping=1e-5,
-        sign=1.0,
-    )
-    d = actor_direction(q_fn, pi_fn, theta, w, obs, y, **listing)
-    dpg = flat(actor_direction(q_fn, pi_fn, theta, w, obs, y, curvature="none"))
-    _, m = jax.grad(lambda t, w_: jnp.mean(q_fn(w_, obs, pi_fn(t, obs))), argnums=(0, 1))(theta, w)
-    m = flat(m)
-    factor = 1.0 + np.sum(2 * m**2 / (2 * m**2 + 1e-5))
-    np.testing.assert_allclose(flat(d), dpg * factor, rtol=1e-9, atol=1e-14)
-    assert rel_err(d, listing_transcription(q_fn, pi_fn, theta, w, obs)) < 1e-9
+def test_property4_listing_is_rescaled_dpg_and_matches_transcription(batch):
+    for seed in [0, 1, 2]:  # one test: the seeds reuse the compiled programs
+        theta, w, obs, y = make_problem(seed, batch=batch)
+        listing = dict(
+            curvature="gauss-newton",
+            estimator="batch-mean",
+            solver="block",
+            block_size=1,
+            damping=1e-5,
+            sign=1.0,
+        )
+        d = actor_direction(q_fn, pi_fn, theta, w, obs, y, **listing)
+        dpg = flat(actor_direction(q_fn, pi_fn, theta, w, obs, y, curvature="none"))
+        _, m = jax.grad(_mean_q, argnums=(0, 1))(theta, w, obs)
+        m = flat(m)
+        factor = 1.0 + np.sum(2 * m**2 / (2 * m**2 + 1e-5))
+        np.testing.assert_allclose(
+            flat(d), dpg * factor, rtol=1e-9, atol=1e-14, err_msg=f"seed {seed}"
+        )
+        assert rel_err(d, listing_transcription(q_fn, pi_fn, theta, w, obs)) < 1e-9, seed
 
 
 @pytest.mark.parametrize("solver", ["exact", "block", "cg"])
