@@ -26,6 +26,7 @@ def test_the_log_has_a_line_per_test_and_the_reader_sums_it(tmp_path):
     (tmp_path / "test_two.py").write_text("def test_a():\n    pass\n\n\ndef test_b():\n    pass\n")
     log = tmp_path / "cpu.log"
     env = {**os.environ, "STACKRL_TEST_CPU_LOG": str(log), "PYTHONPATH": str(ROOT)}
+    env.pop("PYTEST_XDIST_WORKER", None)  # set when this suite runs on pytest-xdist
     cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "tests.conftest"]
     subprocess.run(
         [*cmd, str(tmp_path / "test_two.py")],
