@@ -21,13 +21,17 @@ def read(path: str) -> list[tuple[float, float, float, str, str]]:
     with open(path) as f:
         for number, line in enumerate(f, 1):
             parts = line.rstrip("\n").split("\t")
+            where = f"{path}:{number}"
             if len(parts) != 5:
                 raise ValueError(
-                    f"{path}:{number} has {len(parts)} fields, expected 5 "
+                    f"{where} has {len(parts)} fields, expected 5 "
                     "(cpu, start, end, worker, nodeid, as tests/conftest.py writes them)"
                 )
             cpu, start, end, worker, nodeid = parts
-            rows.append((float(cpu), float(start), float(end), worker, nodeid))
+            try:
+                rows.append((float(cpu), float(start), float(end), worker, nodeid))
+            except ValueError:
+                raise ValueError(f"{where}: cpu, start and end must be numbers") from None
     if not rows:
         raise ValueError(f"{path} is empty: run the suite with STACKRL_TEST_CPU_LOG set")
     return rows

@@ -58,6 +58,9 @@ def test_the_reader_refuses_a_malformed_log(tmp_path, capsys):
     suite_cpu = _suite_cpu()
     assert suite_cpu.main([str(bad)]) == 2
     assert "bad.log:1 has 2 fields, expected 5" in capsys.readouterr().err
+    bad.write_text("x\t1\t2\tgw0\ttests/a.py::test_x\n")
+    assert suite_cpu.main([str(bad)]) == 2
+    assert "bad.log:1: cpu, start and end must be numbers" in capsys.readouterr().err
     assert suite_cpu.main([str(tmp_path / "missing.log")]) == 2
     with pytest.raises(SystemExit):
         suite_cpu.main([str(bad), "--top", "0"])

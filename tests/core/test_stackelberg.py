@@ -157,16 +157,16 @@ def _mean_q(theta, w, obs):
 
 @pytest.mark.parametrize("batch", BATCHES)
 def test_property4_listing_is_rescaled_dpg_and_matches_transcription(batch):
+    listing = dict(
+        curvature="gauss-newton",
+        estimator="batch-mean",
+        solver="block",
+        block_size=1,
+        damping=1e-5,
+        sign=1.0,
+    )
     for seed in [0, 1, 2]:  # one test: the seeds reuse the compiled programs
         theta, w, obs, y = make_problem(seed, batch=batch)
-        listing = dict(
-            curvature="gauss-newton",
-            estimator="batch-mean",
-            solver="block",
-            block_size=1,
-            damping=1e-5,
-            sign=1.0,
-        )
         d = actor_direction(q_fn, pi_fn, theta, w, obs, y, **listing)
         dpg = flat(actor_direction(q_fn, pi_fn, theta, w, obs, y, curvature="none"))
         _, m = jax.grad(_mean_q, argnums=(0, 1))(theta, w, obs)
