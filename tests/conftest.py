@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import atexit
+import importlib.util
 import os
 import shutil
 import tempfile
@@ -44,6 +45,21 @@ class UnboundedActionEnv(gym.Env):
 
 if "StackrlUnbounded-v0" not in gym.registry:
     gym.register("StackrlUnbounded-v0", entry_point=UnboundedActionEnv, max_episode_steps=10)
+
+
+@pytest.fixture
+def load_benchmark():
+    """``load_benchmark("suite_cpu")``: the module benchmarks/suite_cpu.py (not a package)."""
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+    def load(name: str):
+        path = os.path.join(root, "benchmarks", f"{name}.py")
+        spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load
 
 
 @pytest.fixture(autouse=True)

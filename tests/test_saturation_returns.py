@@ -2,20 +2,9 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _module():
-    path = ROOT / "benchmarks/saturation_returns.py"
-    spec = importlib.util.spec_from_file_location("saturation_returns", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _run(root: Path, seed: int, returns, saturation, column: str = "action_saturation"):
@@ -27,14 +16,14 @@ def _run(root: Path, seed: int, returns, saturation, column: str = "action_satur
     (run / "diagnostics.csv").write_text(f"step,{column}\n" + "\n".join(rows) + "\n")
 
 
-def test_it_pairs_each_evaluation_with_the_saturation_before_it(tmp_path, capsys):
+def test_it_pairs_each_evaluation_with_the_saturation_before_it(tmp_path, capsys, load_benchmark):
     (tmp_path / "random_returns.csv").write_text("env,random_return\nEnv-v0,5.0\n")
     # Seed 0: saturated before its first evaluation (2.0), off the bounds before its second (30).
     _run(tmp_path, 0, [2.0, 30.0], [1.0] * 5 + [0.0] * 5)
     # Seed 1: its window's mean (0.28; the median would be 0.1) before the first, 0.95 before
     # the second.
     _run(tmp_path, 1, [8.0, 2.0], [0.1, 0.1, 0.1, 0.9, 0.2] + [0.95] * 5)
-    mod = _module()
+    mod = load_benchmark("saturation_returns")
     assert mod.main([str(tmp_path), "--env", "Env-v0", "--algo", "algo"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[0] == "Env-v0 algo: 2 seeds, window 5000 steps"
@@ -69,17 +58,17 @@ def test_it_pairs_each_evaluation_with_the_saturation_before_it(tmp_path, capsys
         (["--algo", "algo"], "random_returns.csv has no Env-v0: give --random"),
     ],
 )
-def test_bad_input_exits_2_with_a_message(tmp_path, capsys, args, message):
+def test_bad_input_exits_2_with_a_message(tmp_path, capsys, load_benchmark, args, message):
     _run(tmp_path, 0, [2.0], [1.0] * 5)
-    assert _module().main([str(tmp_path), "--env", "Env-v0", *args]) == 2
+    mod = load_benchmark("saturation_returns")
+    assert mod.main([str(tmp_path), "--env", "Env-v0", *args]) == 2
     assert message in capsys.readouterr().err
 
 
-def test_a_run_without_the_saturation_column_is_named(tmp_path, capsys):
+def test_a_run_without_the_saturation_column_is_named(tmp_path, capsys, load_benchmark):
     _run(tmp_path, 0, [2.0], [1.0] * 5, column="cos_d_dpg")
-    assert (
-        _module().main([str(tmp_path), "--env", "Env-v0", "--algo", "algo", "--random", "5"]) == 2
-    )
+    mod = load_benchmark("saturation_returns")
+    assert mod.main([str(tmp_path), "--env", "Env-v0", "--algo", "algo", "--random", "5"]) == 2
     assert "Env-v0/algo/seed-0: its diagnostics.csv has no action_saturation" in (
         capsys.readouterr().err
     )

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import sys
@@ -13,14 +12,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _suite_cpu():
-    spec = importlib.util.spec_from_file_location("suite_cpu", ROOT / "benchmarks/suite_cpu.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_the_log_has_a_line_per_test_and_the_reader_sums_it(tmp_path):
+def test_the_log_has_a_line_per_test_and_the_reader_sums_it(tmp_path, load_benchmark):
     # A two-test file run with this suite's conftest as a plugin (the hook is set up when the
     # conftest is imported with the variable set, so it takes a process of its own).
     (tmp_path / "test_two.py").write_text("def test_a():\n    pass\n\n\ndef test_b():\n    pass\n")
@@ -36,7 +28,7 @@ def test_the_log_has_a_line_per_test_and_the_reader_sums_it(tmp_path):
         capture_output=True,
         timeout=300,
     )
-    suite_cpu = _suite_cpu()
+    suite_cpu = load_benchmark("suite_cpu")
     rows = suite_cpu.read(str(log))
     assert [r[4].rsplit("::", 1)[1] for r in rows] == ["test_a", "test_b"]
     assert all(r[0] >= 0.0 and r[2] >= r[1] and r[3] == "main" for r in rows)
@@ -52,10 +44,10 @@ def test_the_log_has_a_line_per_test_and_the_reader_sums_it(tmp_path):
     assert suite_cpu.main([str(log)]) == 0
 
 
-def test_the_reader_refuses_a_malformed_log(tmp_path, capsys):
+def test_the_reader_refuses_a_malformed_log(tmp_path, capsys, load_benchmark):
     bad = tmp_path / "bad.log"
     bad.write_text("1.0\tgw0\n")
-    suite_cpu = _suite_cpu()
+    suite_cpu = load_benchmark("suite_cpu")
     assert suite_cpu.main([str(bad)]) == 2
     assert "bad.log:1 has 2 fields, expected 5" in capsys.readouterr().err
     bad.write_text("x\t1\t2\tgw0\ttests/a.py::test_x\n")
