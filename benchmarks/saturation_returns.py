@@ -93,9 +93,10 @@ def main(argv: list[str] | None = None) -> int:
         for flag, value in (("--high", args.high), ("--low", args.low)):
             if not 0 <= value <= 1:
                 raise ConfigError(f"{flag}={value}: give a fraction from 0 to 1")
-        runs = load_sweep(args.sweep, [args.env])[args.env].get(args.algo)
+        algos = load_sweep(args.sweep, [args.env])[args.env]
+        runs = algos.get(args.algo)
         if not runs:
-            have = ", ".join(sorted(load_sweep(args.sweep, [args.env])[args.env]))
+            have = ", ".join(sorted(algos))
             raise ConfigError(f"--algo={args.algo}: no runs of it on {args.env}; there are {have}")
         random = args.random
         if random is None:
