@@ -184,3 +184,21 @@ def test_resuming_a_run_logged_with_other_columns_keeps_its_rows(tmp_path):
         assert after["eval_return_mean"] == before["eval_return_mean"]
         assert after["critic_residual"] == "nan" and after["retired"] == "7.5"
     assert rows[2]["critic_residual"] != "nan" and rows[2]["retired"] == "nan"
+
+
+def test_divergence_message_names_every_non_finite_quantity():
+    from stackrl.train.agent import _divergence
+
+    ok = dict(critic_loss=1.0, actor_objective=2.0, d_norm=3.0, dpg_norm=4.0, actor_updates=5)
+    assert _divergence(ok, True) is None
+    nan_d = {**ok, "d_norm": float("nan")}
+    assert _divergence(nan_d, True) == "the actor direction |D| is nan"
+    both = _divergence({**nan_d, "critic_loss": float("inf")}, False)
+    assert both == (
+        "a parameter of the actor or critic is NaN or Inf "
+        "(critic_loss is inf, the actor direction |D| is nan)"
+    )
+    assert _divergence(ok, False) == "a parameter of the actor or critic is NaN or Inf"
+    # Without actor updates the actor's metrics are NaN by definition, not by divergence.
+    idle = {**ok, "actor_updates": 0, "d_norm": float("nan"), "dpg_norm": float("nan")}
+    assert _divergence(idle, True) is None

@@ -32,7 +32,14 @@ from stackrl.algos.config import (
     resolve,
     validate,
 )
-from stackrl.algos.learner import METRICS, UNDEFINED_ALLOWED, Learner, TrainState, summarize
+from stackrl.algos.learner import (
+    METRICS,
+    UNDEFINED_ALLOWED,
+    Batch,
+    Learner,
+    TrainState,
+    summarize,
+)
 from stackrl.core.networks import numpy_actor
 from stackrl.train import envs
 from stackrl.train.buffer import ReplayBuffer
@@ -364,10 +371,7 @@ class Agent:
 
     def _update(self, grad_shape: tuple[int, int, int]) -> bool:
         """One update burst; True if it diverged and the run was rolled back."""
-        batches = self.buffer.sample(self.rng, grad_shape, self.learner.noise_dim)
-        if self.obs_norm.enabled:  # the buffer keeps raw observations
-            norm = self.obs_norm
-            batches = batches._replace(obs=norm(batches.obs), next_obs=norm(batches.next_obs))
+        batches = self._sample_burst(grad_shape)
         t0 = time.perf_counter()
         self.state, metrics = self.learner.burst(self.state, batches)
         metrics = jax.device_get(metrics)
@@ -389,6 +393,14 @@ class Agent:
         self._update_ms.add({"update_ms": elapsed_ms / grad_shape[0]}, weight=grad_shape[0])
         self._refresh_policy()
         return False
+
+    def _sample_burst(self, grad_shape: tuple[int, int, int]) -> Batch:
+        """The next burst's batches, ``(G, C, B, ...)``, as the learner sees them."""
+        batches = self.buffer.sample(self.rng, grad_shape, self.learner.noise_dim)
+        if self.obs_norm.enabled:  # the buffer keeps raw observations
+            norm = self.obs_norm
+            batches = batches._replace(obs=norm(batches.obs), next_obs=norm(batches.next_obs))
+        return batches
 
     def _diverged(self, problem: str) -> None:
         """Stop, or roll back to the last checkpoint with a smaller step / more damping."""
@@ -586,19 +598,22 @@ def run_episode(env, act, seed: int, frames: list | None = None) -> float:
 
 
 def _divergence(summary: dict[str, float], params_finite: bool) -> str | None:
-    """Name the first non-finite quantity of a burst, or None."""
-    if not params_finite:
-        return "a parameter of the actor or critic is NaN or Inf"
+    """Name what is non-finite after a burst, or None: the parameters first, then each of the
+    burst's metrics that is (a NaN direction shows which update made the parameters NaN)."""
     checks = ["critic_loss"] + (
         ["actor_objective", "d_norm", "dpg_norm"] if summary["actor_updates"] else []
     )
-    for name in checks:
-        if not math.isfinite(summary[name]):
-            label = {"d_norm": "the actor direction |D|", "dpg_norm": "the DPG gradient"}.get(
-                name, name
-            )
-            return f"{label} is {summary[name]}"
-    return None
+    labels = {"d_norm": "the actor direction |D|", "dpg_norm": "the DPG gradient"}
+    bad = [
+        f"{labels.get(name, name)} is {summary[name]}"
+        for name in checks
+        if not math.isfinite(summary[name])
+    ]
+    if not params_finite:
+        return "a parameter of the actor or critic is NaN or Inf" + (
+            f" ({', '.join(bad)})" if bad else ""
+        )
+    return bad[0] if bad else None
 
 
 class _TrainStateV1(NamedTuple):
