@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from stackrl.train.agent import TrainingDiverged
+from stackrl.train.agent import TrainingDiverged, _read_snapshot, checkpoint_path
 from tests.train.helpers import fast_agent
 
 
@@ -21,12 +21,22 @@ def digest(folder):
     }
 
 
-@pytest.fixture(scope="module")
-def diverged(tmp_path_factory):
+def all_finite(state):
+    return all(bool(np.all(np.isfinite(x))) for x in jax.tree_util.tree_leaves(state))
+
+
+@pytest.fixture(scope="module", params=["float32", "float64"])
+def diverged(request, tmp_path_factory):
     out = tmp_path_factory.mktemp("diverged") / "run"
     # Checkpoint at 500 (no update yet); the first burst, at 600, takes Adam steps of 1e30.
     agent = fast_agent(
-        "sddpg", seed=0, steps=2000, actor_lr=1e30, update_after=600, checkpoint_every=500
+        "sddpg",
+        seed=0,
+        steps=2000,
+        actor_lr=1e30,
+        update_after=600,
+        checkpoint_every=500,
+        direction_dtype=request.param,
     )
     agent.attach(out)
     with pytest.raises(TrainingDiverged) as info:
@@ -45,32 +55,37 @@ def test_replay_names_the_first_bad_step_and_leaves_the_run_alone(
     printed = capsys.readouterr().out
     assert f"resumed {run} at step 500" in printed
     assert message.split("; the last good")[0] in printed
-    assert "first non-finite parameters after gradient step" in printed
     assert "Hessian 385x385" in printed  # InvertedPendulum's 16x16 critic: 385 parameters
+    assert "its solve x: None" not in printed  # the learner's own solve was copied out
     assert digest(run) == before
 
+    agent, start, _, state, batches = replay.resume_to_divergence(run, tmp_path / "again")
+    if "diverged at step 600:" in message:
+        # No update between the checkpoint (500) and the first burst (600): the state saved
+        # before the diverging burst is the checkpoint's.
+        saved = jax.tree_util.tree_leaves(_read_snapshot(checkpoint_path(run))["state"])
+        for a, b in zip(jax.tree_util.tree_leaves(state), saved, strict=True):
+            np.testing.assert_array_equal(a, b)
+    # The whole burst from the saved state is non-finite, as it was in training.
+    with jax.enable_x64(agent.cfg.direction_dtype == "float64"):
+        _, metrics = agent.learner._burst_jit(jax.tree_util.tree_map(jnp.asarray, state), batches)
+    assert not bool(metrics["params_finite"])
+
     # The step it names is the first whose result is non-finite when the burst's steps run
-    # one by one from the saved state, with the state before it finite.
-    agent, _, _, state, batches = replay.resume_to_divergence(run, tmp_path / "again")
-    i, _, _, _, bad_actor, bad_critic = replay.first_bad_step(agent, state, batches)
-    assert f"after gradient step {i} of the burst's" in printed
-    assert bad_actor + bad_critic > 0
-    step = jax.jit(agent.learner._grad_step)
-    s = jax.tree_util.tree_map(jnp.asarray, state)
-    for k in range(i):
-        s, _ = step(s, jax.tree_util.tree_map(lambda x, k=k: x[k], batches))
-    assert all_finite(s)
-    s, _ = step(s, jax.tree_util.tree_map(lambda x: x[i], batches))
-    assert not all_finite(s)
+    # one by one from the saved state: finite before it, non-finite after it.
+    i, *_ = replay.first_bad_step(agent, state, batches)
+    assert f"gradient step {i + 1} of the burst's 50" in printed
+    with jax.enable_x64(agent.cfg.direction_dtype == "float64"):
+        step = jax.jit(agent.learner._grad_step)
+        s = jax.tree_util.tree_map(jnp.asarray, state)
+        for k in range(i):
+            s, _ = step(s, jax.tree_util.tree_map(lambda x, k=k: x[k], batches))
+        assert all_finite((s.actor, s.critic))
+        s, _ = step(s, jax.tree_util.tree_map(lambda x: x[i], batches))
+        assert not all_finite((s.actor, s.critic))
 
 
-def all_finite(state):
-    return all(
-        bool(np.all(np.isfinite(x))) for x in jax.tree_util.tree_leaves((state.actor, state.critic))
-    )
-
-
-def test_replay_refuses_a_run_without_a_checkpoint(load_benchmark, tmp_path, capsys):
+def test_replay_refuses_bad_input(load_benchmark, tmp_path, capsys):
     replay = load_benchmark("divergence_replay")
     (tmp_path / "run").mkdir()
     (tmp_path / "run" / "config.json").write_text('{"config": {"algo": "sddpg"}}')
@@ -78,3 +93,7 @@ def test_replay_refuses_a_run_without_a_checkpoint(load_benchmark, tmp_path, cap
     assert "has no checkpoint" in capsys.readouterr().err
     assert replay.main([str(tmp_path / "missing")]) == 2
     assert "is not a stackrl run's config" in capsys.readouterr().err
+    (tmp_path / "busy").mkdir()
+    (tmp_path / "busy" / "x").write_text("")
+    assert replay.main([str(tmp_path / "run"), "--scratch", str(tmp_path / "busy")]) == 2
+    assert "must be a new or empty folder" in capsys.readouterr().err

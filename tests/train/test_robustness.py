@@ -199,6 +199,8 @@ def test_divergence_message_names_every_non_finite_quantity():
         "(critic_loss is inf, the actor direction |D| is nan)"
     )
     assert _divergence(ok, False) == "a parameter of the actor or critic is NaN or Inf"
+    two = {**ok, "actor_objective": float("nan"), "dpg_norm": float("inf")}
+    assert _divergence(two, True) == "actor_objective is nan, the DPG gradient is inf"
     # Without actor updates the actor's metrics are NaN by definition, not by divergence.
     idle = {**ok, "actor_updates": 0, "d_norm": float("nan"), "dpg_norm": float("nan")}
     assert _divergence(idle, True) is None

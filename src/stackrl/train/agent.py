@@ -599,7 +599,9 @@ def run_episode(env, act, seed: int, frames: list | None = None) -> float:
 
 def _divergence(summary: dict[str, float], params_finite: bool) -> str | None:
     """Name what is non-finite after a burst, or None: the parameters first, then each of the
-    burst's metrics that is (a NaN direction shows which update made the parameters NaN)."""
+    burst's checked metrics that is. The metrics are means over the burst's updates, so once
+    one update leaves a NaN every later one is NaN too, and the list cannot say what went
+    first: ``benchmarks/divergence_replay.py`` replays the burst a step at a time for that."""
     checks = ["critic_loss"] + (
         ["actor_objective", "d_norm", "dpg_norm"] if summary["actor_updates"] else []
     )
@@ -613,7 +615,7 @@ def _divergence(summary: dict[str, float], params_finite: bool) -> str | None:
         return "a parameter of the actor or critic is NaN or Inf" + (
             f" ({', '.join(bad)})" if bad else ""
         )
-    return bad[0] if bad else None
+    return ", ".join(bad) or None
 
 
 class _TrainStateV1(NamedTuple):
