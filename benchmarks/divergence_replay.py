@@ -27,7 +27,6 @@ import argparse
 import contextlib
 import dataclasses
 import json
-import math
 import os
 import shutil
 import sys
@@ -43,7 +42,7 @@ from stackrl.algos.config import Config, ConfigError
 from stackrl.core import stackelberg
 from stackrl.core.networks import critic_loss_hessian
 from stackrl.core.solvers import dense_solve
-from stackrl.train.agent import Agent, TrainingDiverged, checkpoint_path
+from stackrl.train.agent import Agent, TrainingDiverged, _divergence, checkpoint_path
 
 
 def nonfinite(tree) -> int:
@@ -100,10 +99,6 @@ def resume_to_divergence(run_dir: Path, scratch: Path):
     return agent, start, None, None, None
 
 
-# The metrics that the loop's divergence check reads (stackrl.train.agent._divergence).
-CHECKED = ("critic_loss", "actor_objective", "d_norm", "dpg_norm")
-
-
 def first_bad_step(agent: Agent, state, batches):
     """The first gradient step of the burst that leaves a non-finite parameter, or a
     non-finite checked metric: ``(index from 0, state before it, its batch, its metrics,
@@ -116,9 +111,10 @@ def first_bad_step(agent: Agent, state, batches):
             new, metrics = step(state, batch)
             metrics = jax.device_get(metrics)
             bad_actor, bad_critic = nonfinite(new.actor), nonfinite(new.critic)
-            names = CHECKED if metrics["actor_updated"] else CHECKED[:1]
-            bad_metric = any(not math.isfinite(float(metrics[k])) for k in names)
-            if bad_actor or bad_critic or bad_metric:
+            # The loop's own check, on this one step's metrics.
+            summary = {k: float(v) for k, v in metrics.items()}
+            summary["actor_updates"] = int(metrics["actor_updated"])
+            if bad_actor or bad_critic or _divergence(summary, True) is not None:
                 return i, state, batch, metrics, bad_actor, bad_critic
             state = new
     return None
@@ -278,13 +274,13 @@ def main(argv=None) -> int:
         else:
             scratch = args.scratch
         agent, start, message, state, batches = resume_to_divergence(args.run, scratch)
+        stack.callback(agent.close)
         print(f"resumed {args.run} at step {start}")
         if message is None:
             print(f"it did not diverge before its next checkpoint: it ran to step {agent.step}")
             return 0
         print(message.split("; the last good")[0])
         report(agent, state, batches)
-        agent.close()
     return 0
 
 
