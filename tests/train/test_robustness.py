@@ -60,6 +60,29 @@ def test_rollback_restores_checkpoint_lowers_step_size_and_goes_on(tmp_path):
     assert again.step == 4000
 
 
+def test_a_run_stopped_by_divergence_goes_on_when_resumed_with_rollback(tmp_path):
+    agent = fast_agent("fsddpg", seed=0, steps=3000)
+    agent.attach(tmp_path / "run")
+    agent.learn(2000)
+    lr, damping = agent.cfg.actor_lr, agent.cfg.damping
+    poison_next_bursts(agent, 1)
+    with pytest.raises(TrainingDiverged, match="--resume --on-divergence rollback") as stopped:
+        agent.learn()
+    assert "10x the damping" in str(stopped.value)
+    # Only what happens at a divergence changed, so the checkpoint is accepted.
+    again = fast_agent("fsddpg", seed=0, steps=3000, on_divergence="rollback")
+    again.attach(tmp_path / "run", resume=True)
+    assert again.step == 2000
+    poison_next_bursts(again, 1)
+    again.learn()
+    assert again.step == 3000 and again.rollbacks == 1
+    assert again.cfg.actor_lr == lr / 2 and again.cfg.damping == damping * 10
+    # Anything else that differs is still refused.
+    other = fast_agent("fsddpg", seed=0, steps=3000, on_divergence="rollback", critic_lr=0.5)
+    with pytest.raises(stackrl.ConfigError, match="critic_lr"):
+        other.attach(tmp_path / "run", resume=True)
+
+
 def test_rollbacks_are_bounded(tmp_path):
     agent = fast_agent(seed=0, on_divergence="rollback", max_rollbacks=2)
     agent.attach(tmp_path / "run")

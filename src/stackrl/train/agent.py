@@ -407,7 +407,15 @@ class Agent:
         where = f"training diverged at step {self.step}: {problem}"
         ckpt = None if self.out is None else checkpoint_path(self.out)
         if self.cfg.on_divergence != "rollback" or self.rollbacks >= self.cfg.max_rollbacks:
-            kept = f"; the last good checkpoint is {ckpt}" if ckpt and ckpt.exists() else ""
+            kept = ""
+            if ckpt and ckpt.exists():
+                kept = f"; the last good checkpoint is {ckpt}"
+                if self.cfg.on_divergence != "rollback":
+                    kept += (
+                        " (--resume --on-divergence rollback goes on from it with a halved "
+                        "actor step size"
+                        + (" and 10x the damping)" if self.cfg.is_stackelberg else ")")
+                    )
             raise TrainingDiverged(where + kept)
         if ckpt is None or not ckpt.exists():
             raise TrainingDiverged(where + "; no checkpoint to roll back to")
@@ -528,7 +536,9 @@ class Agent:
         saved, given = snap["config"], self.cfg.to_dict()
         if not check_config:
             saved = given
+        # What happens at a divergence may change on resume: the run up to one is the same.
         ignore = {"resume", "progress", "steps", "out", "tensorboard"}
+        ignore |= {"on_divergence", "max_rollbacks"}
         rolled_back = snap.get("loop", {}).get("rollbacks", 0)
         if rolled_back and check_config:
             # A rollback changed these on purpose; the checkpoint's values win.
