@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -77,6 +79,9 @@ def test_a_run_stopped_by_divergence_goes_on_when_resumed_with_rollback(tmp_path
     again.learn()
     assert again.step == 3000 and again.rollbacks == 1
     assert again.cfg.actor_lr == lr / 2 and again.cfg.damping == damping * 10
+    assert "rolled back to step 2000" in (tmp_path / "run" / "divergence.log").read_text()
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())["config"]
+    assert saved["on_divergence"] == "rollback" and saved["actor_lr"] == lr / 2
     # Anything else that differs is still refused.
     other = fast_agent("fsddpg", seed=0, steps=3000, on_divergence="rollback", critic_lr=0.5)
     with pytest.raises(stackrl.ConfigError, match="critic_lr"):
