@@ -104,3 +104,39 @@ def test_algorithm_specs_reject_run_identity_fields_and_keep_signed_values():
     ]:
         with pytest.raises(ConfigError, match=said):
             parse_algo_spec(bad)
+
+
+def test_a_diverged_run_is_skipped_unless_rollback_is_asked_for(tmp_path, monkeypatch):
+    from stackrl.experiments import sweep as sweep_module
+
+    launched = []
+
+    def fake_run(cmd, stdout, stderr):
+        launched.append(cmd)
+        return type("Done", (), {"returncode": 0})()
+
+    monkeypatch.setattr(sweep_module.subprocess, "run", fake_run)
+    out = tmp_path / "sweep"
+    run_dir = out / "InvertedPendulum-v5" / "sddpg" / "seed-0"
+    run_dir.mkdir(parents=True)
+    (run_dir / "progress.csv").write_text("step,eval_return_mean\n5000,2.0\n")
+    log = run_dir.parent / "seed-0.log"
+    log.write_text("stackrl train: training diverged at step 7050: a parameter ... is NaN\n")
+
+    def status(*extra):
+        runs = sweep_module.plan(
+            ["sddpg"], ["InvertedPendulum-v5"], [0], 10000, "paper", out, extra
+        )
+        return sweep_module.execute(runs[0])
+
+    said = status("--eval-episodes", "5")
+    assert said.startswith("skipped (diverged at step 7050;") and "--on-divergence rollback" in said
+    assert launched == []
+    # The last --on-divergence given wins, in either spelling.
+    assert status("--on-divergence", "rollback", "--on-divergence=stop").startswith("skipped")
+    assert launched == []
+    assert status("--on-divergence=stop", "--on-divergence", "rollback") == "finished"
+    assert launched[-1][-3:] == ["--on-divergence", "rollback", "--resume"]
+    # A run that rolled back is not a diverged run: it is resumed as usual.
+    log.write_text(log.read_text() + "stackrl: training diverged at step 7050: ...; rolled back\n")
+    assert status() == "finished" and len(launched) == 2

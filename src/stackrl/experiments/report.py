@@ -32,6 +32,7 @@ import numpy as np
 
 from stackrl.algos.config import ALGOS, ConfigError
 from stackrl.experiments.plots import save_figure
+from stackrl.experiments.sweep import divergence_message
 from stackrl.train.files import atomic_write_bytes, read_csv
 
 RANDOM_FILE = "random_returns.csv"
@@ -66,7 +67,7 @@ def sweep_envs(root: Path) -> list[str]:
         {
             run_dir.parent.parent.name
             for run_dir in _run_dirs(root)
-            if _has_rows(run_dir / "progress.csv") or _divergence(run_dir)
+            if _has_rows(run_dir / "progress.csv") or divergence_message(run_dir)
         }
     )
 
@@ -88,15 +89,6 @@ def _has_rows(csv_path: Path) -> bool:
         return any(reader)  # csv.DictReader skips blank lines ([]), so this does too
 
 
-def _divergence(run_dir: Path) -> str:
-    """The log's last divergence message, or "" (none, or it was rolled back)."""
-    log = run_dir.parent / f"{run_dir.name}.log"
-    if not log.exists():
-        return ""
-    said = re.findall(r"training diverged at step \d+[^\n]*", log.read_text())
-    return said[-1] if said and "rolled back" not in said[-1] else ""
-
-
 def load_sweep(root: Path, envs: Sequence[str] | None = None) -> dict[str, dict[str, list[Run]]]:
     """``{env: {algo: [Run, ...]}}`` of every DIR/ENV/ALGO/seed-S with a progress.csv; only
     the environments ``envs`` if given (each must have a run to show)."""
@@ -114,7 +106,7 @@ def load_sweep(root: Path, envs: Sequence[str] | None = None) -> dict[str, dict[
         diag = run_dir / "diagnostics.csv"
         seed = int(run_dir.name.removeprefix("seed-"))
         run = Run(env, algo, seed, rows, read_csv(diag) if diag.exists() else [])
-        run.diverged = _divergence(run_dir)  # a rollback message means it recovered
+        run.diverged = divergence_message(run_dir)  # a rollback message means it recovered
         if not rows and not run.diverged:
             continue  # just started: nothing to show yet
         # Kept without evaluations when it diverged before its first: tables say so.

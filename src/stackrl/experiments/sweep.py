@@ -6,15 +6,18 @@
 
 Each run is a `stackrl train` subprocess (its output in DIR/ENV/ALGO/seed-S.log), so a run is
 isolated, killable and resumable: a finished run (its progress.csv reached --steps) is skipped, an
-interrupted one is resumed from its checkpoint. The local backend runs up to --workers runs at
-once; the Ray backend submits one task per (algo, env, seed group) to
-`ray.init(address=ADDR)` (`pip install 'stackrl[ray]'`), so the same command scales to a
-cluster. Flags after `--` go to every `stackrl train`.
+interrupted one is resumed from its checkpoint. A run that stopped on a divergence (its log says
+so) is skipped too, since resuming it with the same flags replays the same divergence; with
+`-- ... --on-divergence rollback` it is resumed and rolls back from its last checkpoint. The local
+backend runs up to --workers runs at once; the Ray backend submits one task per (algo, env,
+seed group) to `ray.init(address=ADDR)` (`pip install 'stackrl[ray]'`), so the same command
+scales to a cluster. Flags after `--` go to every `stackrl train`.
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -86,6 +89,27 @@ def finished_steps(run_dir: Path) -> int:
     return last
 
 
+def divergence_message(run_dir: Path) -> str:
+    """The last divergence message of a run's log (DIR/ENV/ALGO/seed-S.log), or "" (none, or
+    it was rolled back)."""
+    log = run_dir.parent / f"{run_dir.name}.log"
+    if not log.exists():
+        return ""
+    said = re.findall(r"training diverged at step \d+[^\n]*", log.read_text())
+    return said[-1] if said and "rolled back" not in said[-1] else ""
+
+
+def _rolls_back(flags: tuple[str, ...]) -> bool:
+    """Whether the train flags end up with --on-divergence rollback (the last one given wins)."""
+    choice = None
+    for i, flag in enumerate(flags):
+        if flag == "--on-divergence" and i + 1 < len(flags):
+            choice = flags[i + 1]
+        elif flag.startswith("--on-divergence="):
+            choice = flag.split("=", 1)[1]
+    return choice == "rollback"
+
+
 def plan(algos, envs, seeds, steps, preset, out: Path, extra=()) -> list[Run]:
     return [
         Run(a, e, s, steps, preset, out / e / a / f"seed-{s}", tuple(extra))
@@ -99,6 +123,13 @@ def execute(run: Run) -> str:
     """Run one training to completion; 'skipped', 'finished' or 'failed (exit N)'."""
     if finished_steps(run.out) >= run.steps:
         return "skipped"
+    said = divergence_message(run.out) if run.out.exists() else ""
+    if said and not _rolls_back(run.extra):
+        step = said.split(":", 1)[0].removeprefix("training ")
+        return (
+            f"skipped ({step}; add --on-divergence rollback after -- to go on from its last "
+            f"checkpoint, or remove {run.out} to run it again)"
+        )
     run.out.parent.mkdir(parents=True, exist_ok=True)
     log = run.out.parent / f"{run.out.name}.log"  # beside the run: train refuses foreign files
     with open(log, "a") as f:
