@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import pytest
 
 from stackrl.algos.config import ConfigError
@@ -106,14 +108,17 @@ def test_algorithm_specs_reject_run_identity_fields_and_keep_signed_values():
             parse_algo_spec(bad)
 
 
-def test_a_diverged_run_is_skipped_unless_rollback_is_asked_for(tmp_path, monkeypatch):
+def test_a_diverged_run_is_skipped_unless_rollback_can_take_it_on(tmp_path, monkeypatch, capsys):
     from stackrl.experiments import sweep as sweep_module
 
-    launched = []
+    launched, exit_codes = [], []
 
-    def fake_run(cmd, stdout, stderr):
+    def fake_run(cmd, stdout, stderr):  # a `stackrl train` that diverges if told to
         launched.append(cmd)
-        return type("Done", (), {"returncode": 0})()
+        code = exit_codes.pop(0) if exit_codes else 0
+        if code == 3:
+            stdout.write("stackrl train: training diverged at step 9050: ... is NaN\n")
+        return type("Done", (), {"returncode": code})()
 
     monkeypatch.setattr(sweep_module.subprocess, "run", fake_run)
     out = tmp_path / "sweep"
@@ -129,14 +134,37 @@ def test_a_diverged_run_is_skipped_unless_rollback_is_asked_for(tmp_path, monkey
         )
         return sweep_module.execute(runs[0])
 
+    # No checkpoint: rollback has nothing to go back to, so it is skipped even when asked for.
+    said = status("--on-divergence", "rollback")
+    assert said.startswith("diverged at step 7050 (skipped") and "no checkpoint" in said
+    (run_dir / "checkpoint").mkdir()
+    (run_dir / "checkpoint" / "state.pkl").write_bytes(b"")
     said = status("--eval-episodes", "5")
-    assert said.startswith("skipped (diverged at step 7050;") and "--on-divergence rollback" in said
+    assert (
+        said.startswith("diverged at step 7050 (skipped") and "add --on-divergence rollback" in said
+    )
+    # The last --on-divergence given wins, in any spelling train accepts.
+    assert status("--on-divergence", "rollback", "--on-divergence=stop").startswith("diverged")
     assert launched == []
-    # The last --on-divergence given wins, in either spelling.
-    assert status("--on-divergence", "rollback", "--on-divergence=stop").startswith("skipped")
-    assert launched == []
-    assert status("--on-divergence=stop", "--on-divergence", "rollback") == "finished"
-    assert launched[-1][-3:] == ["--on-divergence", "rollback", "--resume"]
-    # A run that rolled back is not a diverged run: it is resumed as usual.
+    assert status("--on-divergence=stop", "--on_divergence", "rollback") == "finished"
+    assert launched[-1][-3:] == ["--on_divergence", "rollback", "--resume"]
+    # After a rollback the run is not a diverged run: it is resumed as usual ...
     log.write_text(log.read_text() + "stackrl: training diverged at step 7050: ...; rolled back\n")
     assert status() == "finished" and len(launched) == 2
+    # ... unless it diverged again past its rollbacks: then the advice is --max-rollbacks.
+    log.write_text(log.read_text() + "stackrl train: training diverged at step 8050: ...\n")
+    assert "--max-rollbacks" in status() and len(launched) == 2
+    # A run that diverges now is counted as diverged, and the sweep exits 1.
+    exit_codes.append(3)
+    args = ["sweep", "--algos", "sddpg", "--envs", "InvertedPendulum-v5", "--seeds", "0"]
+    args += ["--steps", "10000", "--out", str(out), "--", "--on-divergence", "rollback"]
+    capsys.readouterr()
+    assert main(args) == 1
+    printed = capsys.readouterr().out
+    assert "diverged at step 9050 (" in printed and "(skipped" not in printed
+    assert "1 runs: 0 ok, 1 diverged, 0 failed" in printed
+    # Its folder removed, it runs again from step 0 and its old log is kept aside, unread.
+    shutil.rmtree(run_dir)
+    assert status() == "finished" and len(launched) == 4
+    assert "step 9050" in (run_dir.parent / "seed-0.log.old").read_text()
+    assert "diverged" not in log.read_text()

@@ -7,11 +7,13 @@
 Each run is a `stackrl train` subprocess (its output in DIR/ENV/ALGO/seed-S.log), so a run is
 isolated, killable and resumable: a finished run (its progress.csv reached --steps) is skipped, an
 interrupted one is resumed from its checkpoint. A run that stopped on a divergence (its log says
-so) is skipped too, since resuming it with the same flags replays the same divergence; with
-`-- ... --on-divergence rollback` it is resumed and rolls back from its last checkpoint. The local
-backend runs up to --workers runs at once; the Ray backend submits one task per (algo, env,
-seed group) to `ray.init(address=ADDR)` (`pip install 'stackrl[ray]'`), so the same command
-scales to a cluster. Flags after `--` go to every `stackrl train`.
+so) is reported as diverged and skipped, since resuming it with the same flags replays the same
+divergence; with `-- ... --on-divergence rollback` a diverged run that has a checkpoint is resumed
+and rolls back from it. A run whose folder was removed starts again (its old log kept as
+seed-S.log.old). The exit status is 1 if a run failed or diverged. The local backend runs up to
+--workers runs at once; the Ray backend submits one task per (algo, env, seed group) to
+`ray.init(address=ADDR)` (`pip install 'stackrl[ray]'`), so the same command scales to a cluster.
+Flags after `--` go to every `stackrl train`.
 """
 
 from __future__ import annotations
@@ -100,14 +102,32 @@ def divergence_message(run_dir: Path) -> str:
 
 
 def _rolls_back(flags: tuple[str, ...]) -> bool:
-    """Whether the train flags end up with --on-divergence rollback (the last one given wins)."""
+    """Whether the train flags end up with --on-divergence rollback (the last one given wins;
+    `--on_divergence` is the same flag to `stackrl train`)."""
     choice = None
     for i, flag in enumerate(flags):
-        if flag == "--on-divergence" and i + 1 < len(flags):
+        name, eq, value = flag.partition("=")
+        if name.replace("_", "-") != "--on-divergence":
+            continue
+        if eq:
+            choice = value
+        elif i + 1 < len(flags):
             choice = flags[i + 1]
-        elif flag.startswith("--on-divergence="):
-            choice = flag.split("=", 1)[1]
     return choice == "rollback"
+
+
+def _diverged_status(run: Run, said: str, log: Path, skipped: bool) -> str:
+    """The status of a run that stopped on a divergence, with what would take it on."""
+    where = said.split(":", 1)[0].removeprefix("training diverged ")  # "at step N"
+    if not (run.out / "checkpoint" / "state.pkl").exists():
+        how = "it has no checkpoint, so rollback has nothing to go back to"
+    elif "rolled back" in log.read_text():
+        how = "it ran out of rollbacks: a larger --max-rollbacks with --on-divergence rollback"
+        how += " after -- goes on from its last checkpoint"
+    else:
+        how = "add --on-divergence rollback after -- to go on from its last checkpoint"
+    first = "skipped, as resuming it would replay the same divergence; " if skipped else ""
+    return f"diverged {where} ({first}{how}; or remove {run.out} to run it again)"
 
 
 def plan(algos, envs, seeds, steps, preset, out: Path, extra=()) -> list[Run]:
@@ -120,21 +140,28 @@ def plan(algos, envs, seeds, steps, preset, out: Path, extra=()) -> list[Run]:
 
 
 def execute(run: Run) -> str:
-    """Run one training to completion; 'skipped', 'finished' or 'failed (exit N)'."""
+    """Run one training to completion; 'skipped', 'finished', 'diverged (...)' or
+    'failed (exit N, ...)'."""
     if finished_steps(run.out) >= run.steps:
         return "skipped"
-    said = divergence_message(run.out) if run.out.exists() else ""
-    if said and not _rolls_back(run.extra):
-        step = said.split(":", 1)[0].removeprefix("training ")
-        return (
-            f"skipped ({step}; add --on-divergence rollback after -- to go on from its last "
-            f"checkpoint, or remove {run.out} to run it again)"
-        )
-    run.out.parent.mkdir(parents=True, exist_ok=True)
     log = run.out.parent / f"{run.out.name}.log"  # beside the run: train refuses foreign files
+    if log.exists() and not run.out.exists():
+        # The run's folder was removed: it starts again, and its old log is kept aside.
+        log.replace(log.with_name(log.name + ".old"))
+    said = divergence_message(run.out) if run.out.exists() else ""
+    if said:
+        can_go_on = (run.out / "checkpoint" / "state.pkl").exists() and _rolls_back(run.extra)
+        if not can_go_on:
+            return _diverged_status(run, said, log, skipped=True)
+    run.out.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a") as f:
         code = subprocess.run(run.command(), stdout=f, stderr=subprocess.STDOUT).returncode
-    return "finished" if code == 0 else f"failed (exit {code}, see {log})"
+    if code == 0:
+        return "finished"
+    said = divergence_message(run.out)
+    if code == 3 and said:
+        return _diverged_status(run, said, log, skipped=False)
+    return f"failed (exit {code}, see {log})"
 
 
 def run_local(runs: list[Run], workers: int) -> list[str]:
@@ -206,5 +233,7 @@ def cmd_sweep(args: list[str]) -> int:
     for r, status in zip(runs, results, strict=True):
         print(f"{r.env:<28} {r.algo:<{width}} seed {r.seed:<4} {status}")
     failed = sum(s.startswith("failed") for s in results)
-    print(f"{len(runs)} runs: {len(runs) - failed} ok, {failed} failed")
-    return 1 if failed else 0
+    diverged = sum(s.startswith("diverged") for s in results)
+    ok = len(runs) - failed - diverged
+    print(f"{len(runs)} runs: {ok} ok, {diverged} diverged, {failed} failed")
+    return 1 if failed or diverged else 0
