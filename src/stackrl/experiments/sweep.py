@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from stackrl.algos.config import ConfigError, parse_algo_spec
+from stackrl.train.agent import checkpoint_path
 
 
 @dataclass(frozen=True)
@@ -119,7 +120,7 @@ def _rolls_back(flags: tuple[str, ...]) -> bool:
 def _diverged_status(run: Run, said: str, log: Path, skipped: bool) -> str:
     """The status of a run that stopped on a divergence, with what would take it on."""
     where = said.split(":", 1)[0].removeprefix("training diverged ")  # "at step N"
-    if not (run.out / "checkpoint" / "state.pkl").exists():
+    if not checkpoint_path(run.out).exists():
         how = "it has no checkpoint, so rollback has nothing to go back to"
     elif "rolled back" in log.read_text():
         how = "it ran out of rollbacks: a larger --max-rollbacks with --on-divergence rollback"
@@ -148,9 +149,9 @@ def execute(run: Run) -> str:
     if log.exists() and not run.out.exists():
         # The run's folder was removed: it starts again, and its old log is kept aside.
         log.replace(log.with_name(log.name + ".old"))
-    said = divergence_message(run.out) if run.out.exists() else ""
+    said = divergence_message(run.out)  # "" for a removed folder: its log was set aside
     if said:
-        can_go_on = (run.out / "checkpoint" / "state.pkl").exists() and _rolls_back(run.extra)
+        can_go_on = checkpoint_path(run.out).exists() and _rolls_back(run.extra)
         if not can_go_on:
             return _diverged_status(run, said, log, skipped=True)
     run.out.parent.mkdir(parents=True, exist_ok=True)
