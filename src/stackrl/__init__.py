@@ -8,7 +8,7 @@ agent = stackrl.load("fstd3.pkl")
 """
 
 from stackrl.algos.config import ALGOS, HYPER_PRESETS, Config, ConfigError, resolve
-from stackrl.train.agent import Agent, TrainingDiverged, load, make
+from stackrl.train.agent import Agent, TrainingDiverged, TrainingInterrupted, load, make
 
 __version__ = "0.1.0"
 __all__ = [
@@ -18,6 +18,7 @@ __all__ = [
     "Config",
     "ConfigError",
     "TrainingDiverged",
+    "TrainingInterrupted",
     "load",
     "make",
     "resolve",

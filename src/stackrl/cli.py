@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 from collections.abc import Callable
 
@@ -41,6 +42,29 @@ def _split_preselectors(args: list[str]) -> tuple[str, str, list[str]]:
     return known.algo, known.preset, rest
 
 
+def _stop_on_signals(agent) -> tuple[list[int], dict]:
+    """Make SIGINT and SIGTERM stop the run at the end of its current step, with a checkpoint
+    saved there (``Agent.request_stop``); a second SIGINT stops at once, losing what followed
+    the last checkpoint. Returns the signals received (appended as they come) and the handlers
+    to put back (none off the main thread, where handlers cannot be set)."""
+    import threading
+
+    received: list[int] = []
+
+    def handler(signum, frame):
+        if signum == signal.SIGINT and signal.SIGINT in received:
+            raise KeyboardInterrupt
+        received.append(signum)
+        agent.request_stop(signal.Signals(signum).name)
+
+    if threading.current_thread() is not threading.main_thread():
+        return received, {}
+    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    for sig in before:
+        signal.signal(sig, handler)
+    return received, before
+
+
 def cmd_train(args: list[str]) -> int:
     import tyro
 
@@ -63,13 +87,19 @@ def cmd_train(args: list[str]) -> int:
     if cfg.out is None:
         cfg.out = os.path.join("runs", cfg.env, cfg.algo, f"seed-{cfg.seed}")
 
-    from stackrl.train.agent import Agent
+    from stackrl.train.agent import Agent, TrainingInterrupted
 
     agent = Agent(cfg)
     agent.attach(cfg.out, resume=cfg.resume)
+    received, before = _stop_on_signals(agent)
     try:
         agent.learn()
+    except TrainingInterrupted as exc:
+        print(f"stackrl train: {exc}", file=sys.stderr)
+        return 128 + received[0]  # as if the signal had ended the process: 130, 143
     finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
         agent.close()
     mean, std = agent.last_eval if agent.last_eval else (float("nan"), float("nan"))
     print(f"done: {cfg.algo} on {cfg.env}, {agent.step} steps, eval return {mean:.2f} +- {std:.2f}")

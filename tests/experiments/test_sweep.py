@@ -63,6 +63,40 @@ def test_ray_sweep_runs_a_seed_group_and_skips_it(tmp_path, capsys):
         ray.shutdown()
 
 
+@pytest.mark.slow
+def test_sigterm_stops_a_sweep_with_its_running_run_saved_and_the_rerun_goes_on(tmp_path):
+    import re
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "sweep"
+    cmd = [sys.executable, "-m", "stackrl.cli", "sweep", "--algos", "td3", "--envs"]
+    cmd += ["InvertedPendulum-v5", "--seeds", "0-1", "--steps", "3000", "--out", str(out)]
+    cmd += ["--workers", "1", *TRAIN]
+    first = out / "InvertedPendulum-v5" / "td3" / "seed-0"
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 180
+    while finished_steps(first) < 300 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert proc.poll() is None, proc.communicate()[0]
+    proc.send_signal(signal.SIGTERM)  # to the sweep only: it passes the stop on
+    said = proc.communicate(timeout=120)[0]
+    assert proc.returncode == 143, said
+    found = re.search(r"seed 0 +interrupted at step (\d+) \(saved there", said)
+    assert found and 300 <= int(found.group(1)) < 3000, said
+    assert re.search(r"seed 1 +not started", said), said
+    assert "2 runs: 0 ok, 0 diverged, 0 failed, 2 stopped by SIGTERM" in said, said
+    assert not (out / "InvertedPendulum-v5" / "td3" / "seed-1").exists()
+    again = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stdout + again.stderr
+    assert again.stdout.count("finished") == 2
+    log = (first.parent / "seed-0.log").read_text()
+    assert f"resuming {first} at step {found.group(1)}\n" in log, log
+    assert finished_steps(first) == 3000
+
+
 def test_seed_parsing_and_bad_sweeps(tmp_path, capsys):
     assert parse_seeds("0-2,7") == [0, 1, 2, 7]
     assert parse_seeds("3") == [3]
@@ -113,14 +147,17 @@ def test_a_diverged_run_is_skipped_unless_rollback_can_take_it_on(tmp_path, monk
 
     launched, exit_codes = [], []
 
-    def fake_run(cmd, stdout, stderr):  # a `stackrl train` that diverges if told to
-        launched.append(cmd)
-        code = exit_codes.pop(0) if exit_codes else 0
-        if code == 3:
-            stdout.write("stackrl train: training diverged at step 9050: ... is NaN\n")
-        return type("Done", (), {"returncode": code})()
+    class FakeTrain:  # a `stackrl train` process that diverges if told to
+        def __init__(self, cmd, stdout, stderr):
+            launched.append(cmd)
+            self.returncode = exit_codes.pop(0) if exit_codes else 0
+            if self.returncode == 3:
+                stdout.write("stackrl train: training diverged at step 9050: ... is NaN\n")
 
-    monkeypatch.setattr(sweep_module.subprocess, "run", fake_run)
+        def wait(self):
+            return self.returncode
+
+    monkeypatch.setattr(sweep_module.subprocess, "Popen", FakeTrain)
     out = tmp_path / "sweep"
     run_dir = out / "InvertedPendulum-v5" / "sddpg" / "seed-0"
     run_dir.mkdir(parents=True)

@@ -110,12 +110,17 @@ def _train_cmd(out, steps):
 
 
 @pytest.mark.slow
-def test_sigkill_at_random_moments_then_resume_ends_like_an_uninterrupted_run(tmp_path):
+def test_kills_and_stops_at_random_moments_then_resume_ends_like_an_uninterrupted_run(tmp_path):
+    """SIGKILL loses what followed the last checkpoint; SIGTERM and SIGINT stop the run at the
+    end of its current step with a checkpoint saved there (exit 143 and 130). Either way the
+    resumed run ends as the uninterrupted one does."""
     import random
+    import re
     import signal
     import subprocess
     import time
 
+    from stackrl.train.agent import _read_snapshot, checkpoint_path
     from tests.train.helpers import read_rows
 
     steps = 5000
@@ -131,29 +136,40 @@ def test_sigkill_at_random_moments_then_resume_ends_like_an_uninterrupted_run(tm
             return 0
 
     rng = random.Random(1234)
-    kills = 0
+    plan = [signal.SIGKILL, signal.SIGTERM, signal.SIGKILL, signal.SIGINT, signal.SIGKILL]
+    sent = []
     for _ in range(12):
         cmd = _train_cmd(out, steps) + (["--resume"] if out.exists() else [])
         before = rows_written()
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        if kills < 4:
+        if len(sent) < len(plan):
+            sig = plan[len(sent)]
             # Kill at a random moment relative to the run's progress, not to the clock (a
             # fast machine finishes the whole run within seconds): before its first new row
             # (during start-up or the first updates) or a little after its first or second.
-            wanted = before + rng.choice([0, 1, 2])
+            # SIGTERM and SIGINT come once it trains (before, they end it as usual).
+            wanted = before + rng.choice([0, 1, 2] if sig == signal.SIGKILL else [1, 2])
             deadline = time.monotonic() + 120
             while proc.poll() is None and rows_written() < wanted and time.monotonic() < deadline:
                 time.sleep(0.02)
             time.sleep(rng.uniform(0.0, 0.4) if wanted > before else rng.uniform(0.5, 2.0))
             if proc.poll() is None:
-                proc.send_signal(signal.SIGKILL)
-                proc.wait()
-                kills += 1
+                proc.send_signal(sig)
+                _, err = proc.communicate(timeout=120)
+                sent.append(sig)
+                if sig != signal.SIGKILL:
+                    err = err.decode()
+                    assert proc.returncode == 128 + sig, err
+                    name = signal.Signals(sig).name
+                    found = re.search(rf"stopped by {name} at step (\d+); saved ", err)
+                    assert found, err
+                    snap = _read_snapshot(checkpoint_path(out))
+                    assert snap["loop"]["step"] == int(found.group(1))
                 continue
         _, err = proc.communicate(timeout=300)
         assert proc.returncode == 0, err.decode()
         break
-    assert kills >= 2
+    assert sent.count(signal.SIGKILL) >= 2 and signal.SIGTERM in sent and signal.SIGINT in sent
     rows = read_rows(out / "progress.csv")
     assert [int(r["step"]) for r in rows] == list(range(500, steps + 1, 500))
     want = read_rows(straight / "progress.csv")

@@ -150,6 +150,47 @@ def test_a_checkpoint_older_than_a_field_resumes_only_with_its_default(tmp_path)
     assert_same_state(first, second)
 
 
+def test_request_stop_saves_at_that_step_and_resuming_there_is_the_straight_run(tmp_path):
+    """What SIGINT/SIGTERM do on the command line: stop after the current step, wherever it
+    falls (here mid-episode, between update bursts and between evaluations), with a
+    checkpoint saved there, from which the run goes on as if never stopped."""
+    kw = dict(seed=2, steps=3000, eval_every=1000)
+    straight = fast_agent("fstd3", **kw)
+    straight.attach(tmp_path / "straight")
+    straight.learn()
+    first = fast_agent("fstd3", **kw)
+    first.attach(tmp_path / "stopped")
+    real_add = first.buffer.add
+
+    def add(*args):  # called during step 1733, before the step count moves to it
+        real_add(*args)
+        if first.step == 1732:
+            first.request_stop("a test")
+
+    first.buffer.add = add
+    with pytest.raises(stackrl.TrainingInterrupted, match="stopped by a test at step 1733"):
+        first.learn()
+    assert first.step == 1733 and first.obs is not None  # mid-episode
+    assert [r["step"] for r in read_rows(tmp_path / "stopped" / "progress.csv")] == ["1000"]
+    second = fast_agent("fstd3", **kw)
+    second.attach(tmp_path / "stopped", resume=True)
+    assert second.step == 1733
+    second.learn()
+    assert_same_state(straight, second)
+    rows = read_rows(tmp_path / "stopped" / "progress.csv")
+    assert [r["step"] for r in rows] == ["1000", "2000", "3000"]
+    assert_same_rows(read_rows(tmp_path / "straight" / "progress.csv"), rows)
+    # Without a run directory nothing is saved; a stop asked for before learn() is honoured
+    # after its first step, and once honoured it is forgotten.
+    free = fast_agent("td3", seed=0, steps=600)
+    free.request_stop()
+    with pytest.raises(stackrl.TrainingInterrupted, match="nothing was saved") as info:
+        free.learn()
+    assert (info.value.step, info.value.checkpoint, free.step) == (1, None, 1)
+    free.learn(10)
+    assert free.step == 11
+
+
 def test_resume_at_an_episode_boundary_is_exact(tmp_path):
     # HalfCheetah's episodes are 1000 steps, so the checkpoint at 1000 falls between episodes.
     kw = dict(env="HalfCheetah-v5", steps=2000, eval_every=1000, eval_episodes=1)

@@ -10,7 +10,9 @@ interrupted one is resumed from its checkpoint. A run that stopped on a divergen
 so) is reported as diverged and skipped, since resuming it with the same flags replays the same
 divergence; with `-- ... --on-divergence rollback` a diverged run that has a checkpoint is resumed
 and rolls back from it. A run whose folder was removed starts again (its old log kept as
-seed-S.log.old). The exit status is 1 if a run failed or diverged. The local backend runs up to
+seed-S.log.old). The exit status is 1 if a run failed or diverged. SIGTERM or Ctrl-C stops a local
+sweep: no more runs start, and the running ones save a checkpoint where they are and exit (143
+or 130); rerunning the command goes on from there. The local backend runs up to
 --workers runs at once; the Ray backend submits one task per (algo, env, seed group) to
 `ray.init(address=ADDR)` (`pip install 'stackrl[ray]'`), so the same command scales to a cluster.
 Flags after `--` go to every `stackrl train`.
@@ -20,8 +22,10 @@ from __future__ import annotations
 
 import argparse
 import re
+import signal
 import subprocess
 import sys
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -154,20 +158,74 @@ def execute(run: Run) -> str:
         can_go_on = checkpoint_path(run.out).exists() and _rolls_back(run.extra)
         if not can_go_on:
             return _diverged_status(run, said, log, skipped=True)
+    if _stop.received:
+        return "not started (the sweep was stopped)"
     run.out.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a") as f:
-        code = subprocess.run(run.command(), stdout=f, stderr=subprocess.STDOUT).returncode
+        proc = subprocess.Popen(run.command(), stdout=f, stderr=subprocess.STDOUT)
+        with _stop.lock:
+            _stop.live.add(proc)
+        if _stop.received:  # stopped while this one started: pass it on
+            proc.send_signal(signal.SIGTERM)
+        code = proc.wait()
+        with _stop.lock:
+            _stop.live.discard(proc)
     if code == 0:
         return "finished"
     said = divergence_message(run.out)
     if code == 3 and said:
         return _diverged_status(run, said, log, skipped=False)
+    if code in (130, 143, -signal.SIGINT, -signal.SIGTERM):
+        return _interrupted_status(log)
     return f"failed (exit {code}, see {log})"
 
 
+def _interrupted_status(log: Path) -> str:
+    """What a run stopped by SIGINT/SIGTERM says: the step its checkpoint was saved at."""
+    with open(log, "rb") as f:
+        f.seek(max(f.seek(0, 2) - 8192, 0))
+        tail = f.read().decode(errors="replace")
+    found = re.findall(r"stopped by SIG\w+ at step (\d+)", tail)
+    if found:
+        return f"interrupted at step {found[-1]} (saved there; the next sweep resumes it)"
+    return "interrupted (the next sweep resumes it from its last checkpoint)"
+
+
+class _Stop:
+    """The local backend's stop: the first SIGINT or SIGTERM starts no more runs and passes
+    SIGTERM to the running ones, which save a checkpoint at their current step and exit."""
+
+    def __init__(self):
+        self.lock = threading.Lock()  # taken by worker threads and the handler, never held
+        self.live: set[subprocess.Popen] = set()  # by the main thread when a signal comes
+        self.received: list[int] = []
+
+    def handler(self, signum, frame) -> None:
+        self.received.append(signum)
+        with self.lock:
+            procs = list(self.live)
+        for proc in procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+
+
+_stop = _Stop()
+
+
 def run_local(runs: list[Run], workers: int) -> list[str]:
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(execute, runs))
+    global _stop
+    _stop = _Stop()
+    before = {}
+    if threading.current_thread() is threading.main_thread():
+        before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+        for sig in before:
+            signal.signal(sig, _stop.handler)
+    try:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            return list(pool.map(execute, runs))
+    finally:
+        for sig, handler in before.items():
+            signal.signal(sig, handler)
 
 
 def run_ray(runs: list[Run], address: str | None, num_cpus: int | None = None) -> list[str]:
@@ -235,6 +293,12 @@ def cmd_sweep(args: list[str]) -> int:
         print(f"{r.env:<28} {r.algo:<{width}} seed {r.seed:<4} {status}")
     failed = sum(s.startswith("failed") for s in results)
     diverged = sum(s.startswith("diverged") for s in results)
-    ok = len(runs) - failed - diverged
-    print(f"{len(runs)} runs: {ok} ok, {diverged} diverged, {failed} failed")
-    return 1 if failed or diverged else 0
+    stopped = sum(s.startswith(("interrupted", "not started")) for s in results)
+    ok = len(runs) - failed - diverged - stopped
+    summary = f"{len(runs)} runs: {ok} ok, {diverged} diverged, {failed} failed"
+    if _stop.received:
+        name = signal.Signals(_stop.received[0]).name
+        print(f"{summary}, {stopped} stopped by {name} (rerun the same command to go on)")
+        return 128 + _stop.received[0]
+    print(summary)
+    return 1 if failed or diverged or stopped else 0

@@ -70,6 +70,20 @@ class TrainingDiverged(RuntimeError):
     """A loss, direction or parameter became NaN or Inf."""
 
 
+class TrainingInterrupted(RuntimeError):
+    """``learn()`` stopped early at ``step`` because ``request_stop(reason)`` was called (the
+    command line calls it on SIGINT and SIGTERM); ``checkpoint`` is where the run was saved at
+    that step (None without a run directory), so ``--resume`` loses nothing."""
+
+    def __init__(self, step: int, reason: str, checkpoint: Path | None):
+        self.step, self.reason, self.checkpoint = step, reason, checkpoint
+        where = f"stopped by {reason} at step {step}"
+        if checkpoint is None:
+            super().__init__(where + " (no run directory, so nothing was saved)")
+        else:
+            super().__init__(f"{where}; saved {checkpoint}; rerun with --resume to continue")
+
+
 def package_versions() -> dict[str, str]:
     out = {"python": sys.version.split()[0], "platform": platform.platform()}
     for name in ("stackrl", "jax", "jaxlib", "flax", "optax", "numpy", "gymnasium", "mujoco"):
@@ -175,6 +189,7 @@ class Agent:
         self._wandb = None
         self.last_eval: tuple[float, float] | None = None
         self.rollbacks = 0
+        self.stop_reason: str | None = None  # set by request_stop(), cleared when honoured
         self._refresh_policy()
 
     def _build_learner(self) -> Learner:
@@ -239,6 +254,7 @@ class Agent:
             if not ckpt.exists():
                 raise ConfigError(f"--resume: no checkpoint at {ckpt}")
             self._load_checkpoint(ckpt)
+            print(f"stackrl: resuming {out} at step {self.step}", file=sys.stderr)
         elif out.exists() and any(out.iterdir()):
             raise ConfigError(
                 f"--out={str(out)!r} already exists and is not empty; pass --resume to continue "
@@ -299,6 +315,12 @@ class Agent:
             self._wandb.log({tag: value}, step=self.step)
 
     # -- training -----------------------------------------------------------------------
+    def request_stop(self, reason: str = "request_stop()") -> None:
+        """Ask ``learn()`` to stop once the current environment step is done: it saves a
+        checkpoint there (with a run directory) and raises ``TrainingInterrupted``. Only sets
+        a flag, so it is safe to call from a signal handler or another thread."""
+        self.stop_reason = reason
+
     def learn(self, steps: int | None = None, *, evaluate_at_end: bool = True) -> Agent:
         """Train for ``steps`` more environment steps (default: up to ``cfg.steps`` in all).
 
@@ -359,9 +381,17 @@ class Agent:
                     if bar is not None:
                         bar.set_postfix(sps=f"{sps:.0f}", eval=f"{self.last_eval[0]:.1f}")
                 every = cfg.checkpoint_every or cfg.eval_every
-                if self.out is not None and (self.step % every == 0 or self.step == target):
+                stop = self.stop_reason
+                if self.out is not None and (
+                    stop is not None or self.step % every == 0 or self.step == target
+                ):
                     self.wall_time = wall_offset + time.perf_counter() - start_wall
                     self.save_checkpoint()
+                if stop is not None:
+                    self.stop_reason = None
+                    if self.step < target:  # at the target the run is simply done
+                        saved = None if self.out is None else checkpoint_path(self.out)
+                        raise TrainingInterrupted(self.step, stop, saved)
         finally:
             if bar is not None:
                 bar.update(self.step - bar.n)
