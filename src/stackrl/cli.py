@@ -42,27 +42,38 @@ def _split_preselectors(args: list[str]) -> tuple[str, str, list[str]]:
     return known.algo, known.preset, rest
 
 
-def _stop_on_signals(agent) -> tuple[list[int], dict]:
-    """Make SIGINT and SIGTERM stop the run at the end of its current step, with a checkpoint
-    saved there (``Agent.request_stop``); a second SIGINT stops at once, losing what followed
-    the last checkpoint. Returns the signals received (appended as they come) and the handlers
-    to put back (none off the main thread, where handlers cannot be set)."""
-    import threading
+class _Stopper:
+    """While it is installed, SIGINT and SIGTERM stop the run at the end of its current step,
+    with a checkpoint saved there (``Agent.request_stop``); a second SIGINT stops at once,
+    losing what followed the last checkpoint. A signal that was ignored when the process
+    started (SIGINT for a background job) stays ignored; off the main thread, where handlers
+    cannot be set, nothing changes."""
 
-    received: list[int] = []
+    def __init__(self):
+        import threading
 
-    def handler(signum, frame):
-        if signum == signal.SIGINT and signal.SIGINT in received:
+        self.agent = None
+        self.received: list[int] = []
+        self.before: dict = {}
+        if threading.current_thread() is not threading.main_thread():
+            return
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            handler = signal.getsignal(sig)
+            if handler is not signal.SIG_IGN:
+                self.before[sig] = handler
+                signal.signal(sig, self.handler)
+
+    def handler(self, signum, frame) -> None:
+        if signum == signal.SIGINT and signal.SIGINT in self.received:
             raise KeyboardInterrupt
-        received.append(signum)
-        agent.request_stop(signal.Signals(signum).name)
+        self.received.append(signum)
+        if self.agent is not None:
+            self.agent.request_stop(signal.Signals(signum).name)
 
-    if threading.current_thread() is not threading.main_thread():
-        return received, {}
-    before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-    for sig in before:
-        signal.signal(sig, handler)
-    return received, before
+    def restore(self) -> None:
+        for sig, handler in self.before.items():
+            signal.signal(sig, handler)
+        self.before = {}
 
 
 def cmd_train(args: list[str]) -> int:
@@ -89,18 +100,20 @@ def cmd_train(args: list[str]) -> int:
 
     from stackrl.train.agent import Agent, TrainingInterrupted
 
-    agent = Agent(cfg)
-    agent.attach(cfg.out, resume=cfg.resume)
-    received, before = _stop_on_signals(agent)
+    stopper = _Stopper()  # before the set-up, which can take a while (JIT, a resumed buffer)
     try:
+        agent = stopper.agent = Agent(cfg)
+        agent.attach(cfg.out, resume=cfg.resume)
+        if stopper.received:  # a signal came during the set-up: stop after the first step
+            agent.request_stop(signal.Signals(stopper.received[0]).name)
         agent.learn()
     except TrainingInterrupted as exc:
         print(f"stackrl train: {exc}", file=sys.stderr)
-        return 128 + received[0]  # as if the signal had ended the process: 130, 143
+        return 128 + stopper.received[0]  # as if the signal had ended the process: 130, 143
     finally:
-        for sig, handler in before.items():
-            signal.signal(sig, handler)
-        agent.close()
+        stopper.restore()
+        if stopper.agent is not None:
+            stopper.agent.close()
     mean, std = agent.last_eval if agent.last_eval else (float("nan"), float("nan"))
     print(f"done: {cfg.algo} on {cfg.env}, {agent.step} steps, eval return {mean:.2f} +- {std:.2f}")
     print(f"run directory: {cfg.out}")

@@ -119,3 +119,30 @@ def test_track_without_wandb_is_refused_and_with_it_logs_offline(tmp_path, capsy
         monkeypatch.setenv("WANDB_MODE", "offline")
         assert main(args) == 0
         assert (out / "wandb").exists()
+
+
+def test_sigterm_during_set_up_stops_after_the_first_step_with_a_checkpoint(
+    tmp_path, capsys, monkeypatch
+):
+    """A signal before training starts (here while the agent is being built, before there is
+    one to tell) is kept and honoured once the first step is done, not lost and not fatal;
+    the signal handlers are put back afterwards."""
+    import os
+    import signal
+
+    from stackrl.train.agent import Agent, _read_snapshot, checkpoint_path
+
+    real_init = Agent.__init__
+
+    def init(self, *args, **kwargs):
+        os.kill(os.getpid(), signal.SIGTERM)  # delivered to our handler, or it ends the test
+        real_init(self, *args, **kwargs)
+
+    monkeypatch.setattr(Agent, "__init__", init)
+    before = signal.getsignal(signal.SIGTERM)
+    out = tmp_path / "run"
+    code = main(["train", "--algo", "td3", *FAST, "--env", "Pendulum-v1", "--out", str(out)])
+    assert code == 143
+    assert "stopped by SIGTERM at step 1; saved " in capsys.readouterr().err
+    assert _read_snapshot(checkpoint_path(out))["loop"]["step"] == 1
+    assert signal.getsignal(signal.SIGTERM) is before

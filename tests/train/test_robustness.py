@@ -136,7 +136,9 @@ def test_kills_and_stops_at_random_moments_then_resume_ends_like_an_uninterrupte
             return 0
 
     rng = random.Random(1234)
-    plan = [signal.SIGKILL, signal.SIGTERM, signal.SIGKILL, signal.SIGINT, signal.SIGKILL]
+    # Each attempt moves the run on by at most two rows (500 steps each) and a short sleep, so
+    # the first four signals land well before the end (a stop at step 5000 would be no stop).
+    plan = [signal.SIGTERM, signal.SIGKILL, signal.SIGINT, signal.SIGKILL, signal.SIGKILL]
     sent = []
     for _ in range(12):
         cmd = _train_cmd(out, steps) + (["--resume"] if out.exists() else [])
@@ -148,7 +150,7 @@ def test_kills_and_stops_at_random_moments_then_resume_ends_like_an_uninterrupte
             # fast machine finishes the whole run within seconds): before its first new row
             # (during start-up or the first updates) or a little after its first or second.
             # SIGTERM and SIGINT come once it trains (before, they end it as usual).
-            wanted = before + rng.choice([0, 1, 2] if sig == signal.SIGKILL else [1, 2])
+            wanted = before + (rng.choice([0, 1, 2]) if sig == signal.SIGKILL else 1)
             deadline = time.monotonic() + 120
             while proc.poll() is None and rows_written() < wanted and time.monotonic() < deadline:
                 time.sleep(0.02)
@@ -169,7 +171,7 @@ def test_kills_and_stops_at_random_moments_then_resume_ends_like_an_uninterrupte
         _, err = proc.communicate(timeout=300)
         assert proc.returncode == 0, err.decode()
         break
-    assert sent.count(signal.SIGKILL) >= 2 and signal.SIGTERM in sent and signal.SIGINT in sent
+    assert sent[:4] == plan[:4], sent
     rows = read_rows(out / "progress.csv")
     assert [int(r["step"]) for r in rows] == list(range(500, steps + 1, 500))
     want = read_rows(straight / "progress.csv")

@@ -10,7 +10,8 @@ interrupted one is resumed from its checkpoint. A run that stopped on a divergen
 so) is reported as diverged and skipped, since resuming it with the same flags replays the same
 divergence; with `-- ... --on-divergence rollback` a diverged run that has a checkpoint is resumed
 and rolls back from it. A run whose folder was removed starts again (its old log kept as
-seed-S.log.old). The exit status is 1 if a run failed or diverged. SIGTERM or Ctrl-C stops a local
+seed-S.log.old). The exit status is 1 if a run failed, diverged or was interrupted (by a signal
+sent to it, not to the sweep). SIGTERM or Ctrl-C stops a local
 sweep: no more runs start, and the running ones save a checkpoint where they are and exit (143
 or 130); rerunning the command goes on from there. The local backend runs up to
 --workers runs at once; the Ray backend submits one task per (algo, env, seed group) to
@@ -162,28 +163,36 @@ def execute(run: Run) -> str:
         return "not started (the sweep was stopped)"
     run.out.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a") as f:
+        start = f.tell()  # this attempt's output starts here (the log keeps every attempt)
         proc = subprocess.Popen(run.command(), stdout=f, stderr=subprocess.STDOUT)
         with _stop.lock:
             _stop.live.add(proc)
-        if _stop.received:  # stopped while this one started: pass it on
+        try:
+            if _stop.received:  # stopped while this one started: pass it on
+                proc.send_signal(signal.SIGTERM)
+            code = proc.wait()
+        except BaseException:  # e.g. a cancelled Ray task: never leave a trainer behind
             proc.send_signal(signal.SIGTERM)
-        code = proc.wait()
-        with _stop.lock:
-            _stop.live.discard(proc)
+            proc.wait()
+            raise
+        finally:
+            with _stop.lock:
+                _stop.live.discard(proc)
     if code == 0:
         return "finished"
     said = divergence_message(run.out)
     if code == 3 and said:
         return _diverged_status(run, said, log, skipped=False)
     if code in (130, 143, -signal.SIGINT, -signal.SIGTERM):
-        return _interrupted_status(log)
+        return _interrupted_status(log, start)
     return f"failed (exit {code}, see {log})"
 
 
-def _interrupted_status(log: Path) -> str:
-    """What a run stopped by SIGINT/SIGTERM says: the step its checkpoint was saved at."""
+def _interrupted_status(log: Path, start: int) -> str:
+    """What a run stopped by SIGINT/SIGTERM says: the step its checkpoint was saved at (read
+    from its output since ``start``; without that line, say only that it resumes)."""
     with open(log, "rb") as f:
-        f.seek(max(f.seek(0, 2) - 8192, 0))
+        f.seek(max(f.seek(0, 2) - 8192, start))
         tail = f.read().decode(errors="replace")
     found = re.findall(r"stopped by SIG\w+ at step (\d+)", tail)
     if found:
@@ -213,8 +222,6 @@ _stop = _Stop()
 
 
 def run_local(runs: list[Run], workers: int) -> list[str]:
-    global _stop
-    _stop = _Stop()
     before = {}
     if threading.current_thread() is threading.main_thread():
         before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
@@ -284,6 +291,8 @@ def cmd_sweep(args: list[str]) -> int:
     if ns.steps < 1 or ns.workers < 1:
         raise ConfigError("--steps and --workers must be integers >= 1")
     runs = plan(algos, envs, parse_seeds(ns.seeds), ns.steps, ns.preset, Path(ns.out), extra)
+    global _stop
+    _stop = _Stop()  # this sweep's, whichever backend
     if ns.backend == "local":
         results = run_local(runs, ns.workers)
     else:
@@ -300,5 +309,7 @@ def cmd_sweep(args: list[str]) -> int:
         name = signal.Signals(_stop.received[0]).name
         print(f"{summary}, {stopped} stopped by {name} (rerun the same command to go on)")
         return 128 + _stop.received[0]
+    if stopped:  # signalled from elsewhere, not through the sweep
+        summary += f", {stopped} interrupted (rerun the same command to go on)"
     print(summary)
     return 1 if failed or diverged or stopped else 0

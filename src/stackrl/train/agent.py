@@ -318,8 +318,10 @@ class Agent:
     def request_stop(self, reason: str = "request_stop()") -> None:
         """Ask ``learn()`` to stop once the current environment step is done: it saves a
         checkpoint there (with a run directory) and raises ``TrainingInterrupted``. Only sets
-        a flag, so it is safe to call from a signal handler or another thread."""
-        self.stop_reason = reason
+        a flag, so it is safe to call from a signal handler or another thread. Until the stop
+        is honoured, later calls change nothing (the first reason is the one reported)."""
+        if self.stop_reason is None:
+            self.stop_reason = reason
 
     def learn(self, steps: int | None = None, *, evaluate_at_end: bool = True) -> Agent:
         """Train for ``steps`` more environment steps (default: up to ``cfg.steps`` in all).
