@@ -2,15 +2,20 @@
 it each time, and compare its learning curve with an uninterrupted run of the same seed.
 
     .venv/bin/python benchmarks/fault.py [--kills 20] [--steps 50000] [--env InvertedPendulum-v5]
+        [--signal KILL|TERM|INT]
 
 Prints, per evaluation step, the two evaluation returns and whether every logged number
-matches; exits 1 if the resumed run's progress.csv is malformed or ends elsewhere.
+matches; exits 1 if the resumed run's progress.csv is malformed or ends elsewhere. With
+--signal TERM or INT (a graceful stop: a checkpoint at the current step) it also prints where
+each start stopped and resumed, and exits 1 unless every start resumed where the last one
+stopped (nothing replayed) or was stopped before it trained (the default action).
 """
 
 from __future__ import annotations
 
 import argparse
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -36,6 +41,14 @@ def rows(path: Path) -> list[dict[str, str]]:
     return [dict(zip(header, line.split(","), strict=True)) for line in lines[1:]]
 
 
+def logged(run: Path) -> int:
+    """Rows of the run's progress.csv so far (0 before it has one)."""
+    try:
+        return max((run / "progress.csv").read_bytes().count(b"\n") - 1, 0)
+    except FileNotFoundError:
+        return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--kills", type=int, default=20)
@@ -45,12 +58,15 @@ def main() -> int:
     parser.add_argument("--algo", default="td3")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--rng", type=int, default=0, help="seed of the kill times")
+    parser.add_argument("--signal", default="KILL", choices=["KILL", "TERM", "INT"])
     ns = parser.parse_args()
     root = Path(tempfile.mkdtemp(prefix="stackrl-fault-"))
     t0 = time.perf_counter()
     subprocess.run(command(root / "straight", ns), check=True, capture_output=True)
     straight_s = time.perf_counter() - t0
     rng = random.Random(ns.rng)
+    sig = getattr(signal, "SIG" + ns.signal)
+    stopped, resumed, early = [], [], 0  # graceful stops' steps; each start's; default action
     kills, starts, t0 = 0, 0, time.perf_counter()
     while True:
         # --resume once the run directory exists (a kill may come before it is created).
@@ -58,13 +74,33 @@ def main() -> int:
         starts += 1
         proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
         if kills < ns.kills:
-            time.sleep(rng.uniform(1.0, max(2.0, 1.5 * straight_s / ns.kills)))
+            if sig == signal.SIGKILL:  # anywhere: start-up, training, evaluation, a checkpoint
+                time.sleep(rng.uniform(1.0, max(2.0, 1.5 * straight_s / ns.kills)))
+            else:  # once it trains (before, the stop comes after its first step)
+                before = logged(root / "killed")
+                while proc.poll() is None and logged(root / "killed") <= before:
+                    time.sleep(0.02)
+                time.sleep(rng.uniform(0.0, 1.0))
             if proc.poll() is None:
-                proc.send_signal(signal.SIGKILL)
-                proc.wait()
+                proc.send_signal(sig)
+                _, err = proc.communicate()
                 kills += 1
+                said = err.decode()
+                resumed += [int(n) for n in re.findall(r"resuming .* at step (\d+)", said)]
+                if proc.returncode == 0:  # it reached the end just as the signal came
+                    break
+                if sig != signal.SIGKILL:
+                    found = re.search(r"stopped by SIG\w+ at step (\d+)", said)
+                    if found and proc.returncode == 128 + sig:
+                        stopped.append(int(found.group(1)))
+                    elif proc.returncode == -sig:
+                        early += 1  # before the handlers: nothing trained, nothing lost
+                    else:
+                        print(f"unexpected exit {proc.returncode}:\n{said}", file=sys.stderr)
+                        return 1
                 continue
         _, err = proc.communicate()
+        resumed += [int(n) for n in re.findall(r"resuming .* at step (\d+)", err.decode())]
         if proc.returncode != 0:
             print(err.decode(), file=sys.stderr)
             return 1
@@ -75,8 +111,17 @@ def main() -> int:
     ok = steps == [int(r["step"]) for r in a] and steps[-1] == ns.steps
     print(
         f"{ns.algo} on {ns.env}, {ns.steps} steps, seed {ns.seed}: "
-        f"{kills} SIGKILLs, {starts} starts"
+        f"{kills} SIG{ns.signal}s, {starts} starts"
     )
+    print(f"resumed at steps {resumed}")
+    if sig != signal.SIGKILL:
+        print(f"stopped at steps {stopped} ({early} more before training started)")
+        # A start ended before training (the default action) leaves the checkpoint as it was.
+        chain = resumed == stopped
+        print(f"every start resumed where the last stopped: {chain}")
+        ok_chain = chain
+    else:
+        ok_chain = True
     print(
         f"uninterrupted {straight_s:.1f} s; killed and resumed {killed_s:.1f} s (wall, all starts)"
     )
@@ -89,7 +134,7 @@ def main() -> int:
             f"{float(rb['eval_return_mean']):>10.1f} {str(same):>18}"
         )
     print("identical learning curves" if ok else "DIFFERENT learning curves")
-    return 0 if ok else 1
+    return 0 if ok and ok_chain else 1
 
 
 if __name__ == "__main__":
