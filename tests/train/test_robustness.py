@@ -143,7 +143,14 @@ def test_kills_and_stops_at_random_moments_then_resume_ends_like_an_uninterrupte
     for _ in range(12):
         cmd = _train_cmd(out, steps) + (["--resume"] if out.exists() else [])
         before = rows_written()
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        # SIGINT as a terminal gives it: a suite started in the background (`make test &`)
+        # hands its children SIGINT ignored, which `stackrl train` then leaves ignored.
+        proc = subprocess.Popen(
+            cmd,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        )
         if len(sent) < len(plan):
             sig = plan[len(sent)]
             # Kill at a random moment relative to the run's progress, not to the clock (a
