@@ -97,6 +97,31 @@ def test_sigterm_stops_a_sweep_with_its_running_run_saved_and_the_rerun_goes_on(
     assert finished_steps(first) == 3000
 
 
+def test_the_local_backend_handles_sigint_and_sigterm_while_it_runs_unless_ignored(monkeypatch):
+    import signal
+
+    from stackrl.experiments import sweep as sweep_module
+
+    seen = []
+
+    def execute(run):  # what the handlers are while a run goes on
+        seen.append((signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)))
+
+    monkeypatch.setattr(sweep_module, "execute", execute)
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    try:
+        sweep_module.run_local(["run"], workers=1)  # in a worker thread, as each run is
+        assert seen[-1][0] is not before[0] and seen[-1][1] is not before[1]
+        assert seen[-1][1].__func__ is sweep_module._Stop.handler
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # as a background job starts
+        sweep_module.run_local(["run"], workers=1)
+        assert seen[-1][0] is signal.SIG_IGN and seen[-1][1].__func__ is sweep_module._Stop.handler
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, before[0])
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
+
+
 def test_seed_parsing_and_bad_sweeps(tmp_path, capsys):
     assert parse_seeds("0-2,7") == [0, 1, 2, 7]
     assert parse_seeds("3") == [3]

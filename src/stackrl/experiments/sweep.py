@@ -225,6 +225,8 @@ def run_local(runs: list[Run], workers: int) -> list[str]:
     before = {}
     if threading.current_thread() is threading.main_thread():
         before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+        # One ignored when the sweep started (SIGINT for a background job) stays ignored.
+        before = {sig: h for sig, h in before.items() if h is not signal.SIG_IGN}
         for sig in before:
             signal.signal(sig, _stop.handler)
     try:
