@@ -43,25 +43,13 @@ def _split_preselectors(args: list[str]) -> tuple[str, str, list[str]]:
 
 
 class _Stopper:
-    """While it is installed, SIGINT and SIGTERM stop the run at the end of its current step,
-    with a checkpoint saved there (``Agent.request_stop``); a second SIGINT stops at once,
-    losing what followed the last checkpoint. A signal that was ignored when the process
-    started (SIGINT for a background job) stays ignored; off the main thread, where handlers
-    cannot be set, nothing changes."""
+    """SIGINT and SIGTERM stop the run at the end of its current step, with a checkpoint saved
+    there (``Agent.request_stop``); a second SIGINT stops at once, losing what followed the
+    last checkpoint. A signal before the agent exists is kept for it (``received``)."""
 
     def __init__(self):
-        import threading
-
         self.agent = None
         self.received: list[int] = []
-        self.before: dict = {}
-        if threading.current_thread() is not threading.main_thread():
-            return
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            handler = signal.getsignal(sig)
-            if handler is not signal.SIG_IGN:
-                self.before[sig] = handler
-                signal.signal(sig, self.handler)
 
     def handler(self, signum, frame) -> None:
         if signum == signal.SIGINT and signal.SIGINT in self.received:
@@ -69,11 +57,6 @@ class _Stopper:
         self.received.append(signum)
         if self.agent is not None:
             self.agent.request_stop(signal.Signals(signum).name)
-
-    def restore(self) -> None:
-        for sig, handler in self.before.items():
-            signal.signal(sig, handler)
-        self.before = {}
 
 
 def cmd_train(args: list[str]) -> int:
@@ -98,22 +81,22 @@ def cmd_train(args: list[str]) -> int:
     if cfg.out is None:
         cfg.out = os.path.join("runs", cfg.env, cfg.algo, f"seed-{cfg.seed}")
 
-    from stackrl.train.agent import Agent, TrainingInterrupted
+    from stackrl.train.agent import Agent, TrainingInterrupted, stop_signals
 
     stopper = _Stopper()  # before the set-up, which can take a while (JIT, a resumed buffer)
-    try:
-        agent = stopper.agent = Agent(cfg)
-        agent.attach(cfg.out, resume=cfg.resume)
-        if stopper.received:  # a signal came during the set-up: stop after the first step
-            agent.request_stop(signal.Signals(stopper.received[0]).name)
-        agent.learn()
-    except TrainingInterrupted as exc:
-        print(f"stackrl train: {exc}", file=sys.stderr)
-        return 128 + stopper.received[0]  # as if the signal had ended the process: 130, 143
-    finally:
-        stopper.restore()
-        if stopper.agent is not None:
-            stopper.agent.close()
+    with stop_signals(stopper.handler):
+        try:
+            agent = stopper.agent = Agent(cfg)
+            agent.attach(cfg.out, resume=cfg.resume)
+            if stopper.received:  # a signal came during the set-up: stop after the first step
+                agent.request_stop(signal.Signals(stopper.received[0]).name)
+            agent.learn()
+        except TrainingInterrupted as exc:
+            print(f"stackrl train: {exc}", file=sys.stderr)
+            return 128 + stopper.received[0]  # as if the signal had ended the process: 130, 143
+        finally:
+            if stopper.agent is not None:
+                stopper.agent.close()
     mean, std = agent.last_eval if agent.last_eval else (float("nan"), float("nan"))
     print(f"done: {cfg.algo} on {cfg.env}, {agent.step} steps, eval return {mean:.2f} +- {std:.2f}")
     print(f"run directory: {cfg.out}")

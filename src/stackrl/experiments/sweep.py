@@ -32,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from stackrl.algos.config import ConfigError, parse_algo_spec
-from stackrl.train.agent import checkpoint_path
+from stackrl.train.agent import checkpoint_path, stop_signals
 
 
 @dataclass(frozen=True)
@@ -205,8 +205,10 @@ class _Stop:
     SIGTERM to the running ones, which save a checkpoint at their current step and exit."""
 
     def __init__(self):
-        self.lock = threading.Lock()  # taken by worker threads and the handler, never held
-        self.live: set[subprocess.Popen] = set()  # by the main thread when a signal comes
+        # Taken by the worker threads and the handler; the main thread, where the handler
+        # runs, never holds it otherwise, so the handler cannot wait on itself.
+        self.lock = threading.Lock()
+        self.live: set[subprocess.Popen] = set()
         self.received: list[int] = []
 
     def handler(self, signum, frame) -> None:
@@ -222,19 +224,8 @@ _stop = _Stop()
 
 
 def run_local(runs: list[Run], workers: int) -> list[str]:
-    before = {}
-    if threading.current_thread() is threading.main_thread():
-        before = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
-        # One ignored when the sweep started (SIGINT for a background job) stays ignored.
-        before = {sig: h for sig, h in before.items() if h is not signal.SIG_IGN}
-        for sig in before:
-            signal.signal(sig, _stop.handler)
-    try:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            return list(pool.map(execute, runs))
-    finally:
-        for sig, handler in before.items():
-            signal.signal(sig, handler)
+    with stop_signals(_stop.handler), ThreadPoolExecutor(max_workers=workers) as pool:
+        return list(pool.map(execute, runs))
 
 
 def run_ray(runs: list[Run], address: str | None, num_cpus: int | None = None) -> list[str]:

@@ -8,12 +8,15 @@ action = agent.act(obs)
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
 import pickle
 import platform
+import signal
 import sys
+import threading
 import time
 from importlib import metadata
 from pathlib import Path
@@ -82,6 +85,25 @@ class TrainingInterrupted(RuntimeError):
             super().__init__(where + " (no run directory, so nothing was saved)")
         else:
             super().__init__(f"{where}; saved {checkpoint}; rerun with --resume to continue")
+
+
+@contextlib.contextmanager
+def stop_signals(handler):
+    """While inside, SIGINT and SIGTERM call ``handler(signum, frame)``; the handlers before
+    are put back on the way out. One ignored when the process started (SIGINT for a background
+    job) stays ignored, and off the main thread, where handlers cannot be set, nothing changes.
+    (``stackrl train`` and a local ``stackrl sweep`` stop on these signals through it.)"""
+    before = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            if signal.getsignal(sig) is not signal.SIG_IGN:
+                before[sig] = signal.getsignal(sig)
+                signal.signal(sig, handler)
+    try:
+        yield
+    finally:
+        for sig, previous in before.items():
+            signal.signal(sig, previous)
 
 
 def package_versions() -> dict[str, str]:
