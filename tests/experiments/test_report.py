@@ -323,3 +323,25 @@ def test_envs_selects_environments_and_a_name_without_runs_is_refused(sweep, tmp
     assert main(["plot", str(sweep), "--envs", "EnvA-v0"]) == 2
     assert "--envs needs --out" in capsys.readouterr().err
     assert not (sweep / "plots").exists()
+
+
+def test_an_algorithms_iqm_interval_does_not_depend_on_the_other_algorithms(sweep):
+    # Each algorithm's stratified-bootstrap interval is a function of its own scores: adding
+    # another algorithm to the table (ddpg-ttsu, bootstrapped before fstd3) or a seed to
+    # another (ddpg, before fstd3 too) leaves it as it was. rliable draws every algorithm
+    # from one global stream, so before, an interval moved with what was drawn before it.
+    def intervals():
+        part = table_sweep(sweep, reps=300).split("### Aggregate IQM")[1].split("###")[0]
+        return dict(re.findall(r"\| ([\w-]+) \| [-\d.]+ \| (\[[^]]+\]) \|", part))
+
+    before = intervals()
+    assert set(before) == {"td3", "fstd3", "ddpg"}
+    for seed, finals in enumerate([(150, -20), (160, -25), (140, -15), (155, -22)]):
+        for env, final in zip(FINALS, finals, strict=True):
+            write_run(sweep / env / "ddpg-ttsu" / f"seed-{seed}", final)
+    for env, final in zip(FINALS, (205, -5.5), strict=True):
+        write_run(sweep / env / "ddpg" / "seed-3", final)
+    after = intervals()
+    assert set(after) == {"td3", "fstd3", "ddpg", "ddpg-ttsu"}
+    assert after["td3"] == before["td3"] and after["fstd3"] == before["fstd3"]
+    assert after["ddpg"] != before["ddpg"]  # its own scores changed: so may its interval

@@ -515,18 +515,24 @@ def _iqm(scores: dict[str, np.ndarray], reps: int):
 
     # rliable 1.2's StratifiedBootstrap ignores random_state and resamples with the global
     # np.random, so the intervals changed from run to run: seed it here, then put it back.
-    # It also hands arch a RandomState, which arch 7 deprecates with a FutureWarning on every
-    # interval; the intervals are right (and seeded as above), so that one warning is dropped.
+    # It is seeded afresh for each algorithm, so that an algorithm's interval depends on its
+    # own scores only, not on which algorithms were drawn before it from the same stream.
+    # rliable also hands arch a RandomState, which arch 7 deprecates with a FutureWarning on
+    # every interval; the intervals are right (and seeded as above), so that warning is dropped.
     saved = np.random.get_state()
-    np.random.seed(0)
+    point, interval = {}, {}
     try:
         with warnings.catch_warnings():
             warnings.filterwarnings(
                 "ignore", message="random_state is deprecated", category=FutureWarning
             )
-            point, interval = rly.get_interval_estimates(
-                scores, aggregate, reps=reps, random_state=np.random.RandomState(0)
-            )
+            for algo, x in scores.items():
+                np.random.seed(0)
+                p, i = rly.get_interval_estimates(
+                    {algo: x}, aggregate, reps=reps, random_state=np.random.RandomState(0)
+                )
+                point.update(p)
+                interval.update(i)
     finally:
         np.random.set_state(saved)
     return (
