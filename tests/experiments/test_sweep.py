@@ -110,9 +110,16 @@ def test_the_local_backend_handles_sigint_and_sigterm_while_it_runs_unless_ignor
     monkeypatch.setattr(sweep_module, "execute", execute)
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     try:
+        # SIGINT at Python's default first, whatever this process inherited: a suite started
+        # in the background inherits it ignored, which made this check depend on how (and, with
+        # xdist, on which worker after which tests) pytest ran.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        start = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
         sweep_module.run_local(["run"], workers=1)  # in a worker thread, as each run is
-        assert seen[-1][0] is not before[0] and seen[-1][1] is not before[1]
+        assert seen[-1][0] is not start[0] and seen[-1][1] is not start[1]
+        assert seen[-1][0].__func__ is sweep_module._Stop.handler
         assert seen[-1][1].__func__ is sweep_module._Stop.handler
+        assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == start
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # as a background job starts
         sweep_module.run_local(["run"], workers=1)
         assert seen[-1][0] is signal.SIG_IGN and seen[-1][1].__func__ is sweep_module._Stop.handler
