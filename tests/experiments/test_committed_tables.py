@@ -2,40 +2,66 @@
 
 The report quotes ``results/*/tables.md``; if the code that writes them changes (a new column,
 a new seeding of the bootstrap) and the committed tables are not regenerated, the report and
-the code disagree without anyone noticing. These folders are small and finished, so each is
-regenerated here, from a copy, by the command that docs/reproduction/mujoco.md gives for it.
-``results/mujoco`` itself is left out: it has runs in progress while a sweep goes on.
+the code disagree without anyone noticing. Each folder is regenerated here from a copy of its
+committed files (``git ls-files``: a run in progress during a sweep is not committed, so it is
+left out, as the tables leave it out) by the command docs/reproduction/mujoco.md gives for it.
 """
 
 from __future__ import annotations
 
 import shutil
+import subprocess
 from pathlib import Path
 
 import pytest
 
 from stackrl.cli import main
 
-RESULTS = Path(__file__).resolve().parents[2] / "results"
-FOLDERS = [
-    "mujoco-anchor",
-    "mujoco-cosfix",
-    "mujoco-saturation",
-    "mujoco-hessian",
-    "mujoco-hessian-15k",
-]
+ROOT = Path(__file__).resolve().parents[2]
+MAIN_ENVS = (
+    "InvertedPendulum-v5,HalfCheetah-v5,Swimmer-v5,InvertedDoublePendulum-v5,Reacher-v5,"
+    "Walker2d-v5,Ant-v5,Humanoid-v5"
+)
+FOLDERS = {
+    "mujoco": ["--envs", MAIN_ENVS],
+    "mujoco-anchor": [],
+    "mujoco-cosfix": [],
+    "mujoco-saturation": [],
+    "mujoco-hessian": [],
+    "mujoco-hessian-15k": [],
+}
 
 
-@pytest.mark.parametrize("folder", FOLDERS)
+def committed_copy(folder: str, dest: Path) -> None:
+    """Copy the committed files of results/FOLDER (all of it outside a git checkout)."""
+    listed = subprocess.run(
+        ["git", "-C", str(ROOT), "ls-files", "-z", f"results/{folder}"],
+        capture_output=True,
+        text=True,
+    )
+    if listed.returncode != 0:  # not a git checkout: take the folder as it is
+        shutil.copytree(
+            ROOT / "results" / folder, dest, ignore=shutil.ignore_patterns("checkpoint", "plots")
+        )
+        return
+    prefix = f"results/{folder}/"
+    for name in filter(None, listed.stdout.split("\0")):
+        if "/plots/" in name:
+            continue
+        target = dest / name.removeprefix(prefix)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(ROOT / name, target)
+
+
+@pytest.mark.parametrize("folder", list(FOLDERS))
 def test_a_committed_table_is_what_stackrl_table_writes(folder, tmp_path):
     pytest.importorskip("rliable")
-    source = RESULTS / folder
     copy = tmp_path / folder
-    shutil.copytree(source, copy, ignore=shutil.ignore_patterns("checkpoint", "plots"))
+    committed_copy(folder, copy)
     out = tmp_path / "tables.md"
-    assert main(["table", str(copy), "--out", str(out)]) == 0
-    written = out.read_text().replace(str(copy), str(Path("results") / folder))
-    assert written == (source / "tables.md").read_text(), (
+    assert main(["table", str(copy), *FOLDERS[folder], "--out", str(out)]) == 0
+    written = out.read_text().replace(str(copy), f"results/{folder}")
+    assert written == (ROOT / "results" / folder / "tables.md").read_text(), (
         f"results/{folder}/tables.md is not what `stackrl table results/{folder}` writes now: "
         f"regenerate it (docs/reproduction/mujoco.md lists the commands)"
     )
