@@ -34,12 +34,15 @@ FOLDERS = {
 
 def committed_copy(folder: str, dest: Path) -> None:
     """Copy the committed files of results/FOLDER (all of it outside a git checkout)."""
-    listed = subprocess.run(
-        ["git", "-C", str(ROOT), "ls-files", "-z", f"results/{folder}"],
-        capture_output=True,
-        text=True,
-    )
-    if listed.returncode != 0:  # not a git checkout: take the folder as it is
+    try:
+        listed = subprocess.run(
+            ["git", "-C", str(ROOT), "ls-files", "-z", f"results/{folder}"],
+            capture_output=True,
+            text=True,
+        )
+    except OSError:  # no git here
+        listed = None
+    if listed is None or listed.returncode != 0:  # not a git checkout: the folder as it is
         shutil.copytree(
             ROOT / "results" / folder, dest, ignore=shutil.ignore_patterns("checkpoint", "plots")
         )
