@@ -63,8 +63,7 @@ def test_a_committed_table_is_what_stackrl_table_writes(folder, tmp_path):
     committed_copy(folder, copy)
     out = tmp_path / "tables.md"
     assert main(["table", str(copy), *FOLDERS[folder], "--out", str(out)]) == 0
-    written = out.read_text().replace(str(copy), f"results/{folder}")
-    assert written == (ROOT / "results" / folder / "tables.md").read_text(), (
+    assert out.read_text() == (ROOT / "results" / folder / "tables.md").read_text(), (
         f"results/{folder}/tables.md is not what `stackrl table results/{folder}` writes now: "
         f"regenerate it (docs/reproduction/mujoco.md lists the commands)"
     )
