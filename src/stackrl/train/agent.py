@@ -96,8 +96,9 @@ def stop_signals(handler):
     before = {}
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
-            if signal.getsignal(sig) is not signal.SIG_IGN:
-                before[sig] = signal.getsignal(sig)
+            previous = signal.getsignal(sig)
+            if previous is not signal.SIG_IGN:
+                before[sig] = previous
                 signal.signal(sig, handler)
     try:
         yield
