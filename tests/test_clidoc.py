@@ -27,3 +27,19 @@ def test_every_field_and_its_help_text_appear_in_train_help(capsys, monkeypatch)
     for f in dataclasses.fields(Config):
         assert f"--{f.name.replace('_', '-')}" in help_text, f.name
         assert docs[f.name] in help_text, (f.name, docs[f.name])
+
+
+def test_no_command_help_shows_an_escaped_percent_sign(capsys, monkeypatch):
+    # argparse %-formats argument help but prints a description as written, so a "%%" meant
+    # for the one shows up doubled in the other.
+    from stackrl.cli import COMMANDS
+
+    monkeypatch.setenv("COLUMNS", "400")
+    for command in COMMANDS:
+        try:
+            main([command, "--help"])
+        except SystemExit as exc:
+            assert exc.code == 0, command
+        out = capsys.readouterr().out
+        assert "usage" in out.lower(), command
+        assert "%%" not in out, (command, out)

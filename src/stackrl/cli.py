@@ -140,8 +140,10 @@ def cmd_evaluate(args: list[str]) -> int:
 def cmd_list(args: list[str]) -> int:
     from stackrl.algos.config import ALGOS, HYPER_PRESETS
 
-    if args:
-        raise UsageError(f"stackrl list takes no arguments (got {' '.join(args)})")
+    argparse.ArgumentParser(
+        prog="stackrl list",
+        description="The algorithm presets (--algo) and the hyperparameter presets (--preset).",
+    ).parse_args(args)
     for preset in ALGOS.values():
         print(f"algo    {preset.name:<16} {preset.summary}")
     for name, values in HYPER_PRESETS.items():
@@ -187,7 +189,7 @@ def cmd_plot(args: list[str]) -> int:
     parser = argparse.ArgumentParser(
         prog="stackrl plot",
         description="PNGs of one run (returns, losses, diagnostics), or PNG+SVG learning "
-        "curves (mean and 95%% bootstrap interval over seeds) and diagnostics per environment "
+        "curves (mean and 95% bootstrap interval over seeds) and diagnostics per environment "
         "of a sweep folder DIR/ENV/ALGO/seed-S.",
     )
     parser.add_argument("run", help="a run directory (holding progress.csv) or a sweep folder")
