@@ -7,7 +7,7 @@ import re
 from pathlib import Path
 
 from stackrl.algos.config import Config
-from stackrl.cli import main
+from stackrl.cli import COMMANDS, main
 from stackrl.experiments.clidoc import field_docs, render
 
 ROOT = Path(__file__).parents[1]
@@ -29,11 +29,9 @@ def test_every_field_and_its_help_text_appear_in_train_help(capsys, monkeypatch)
         assert docs[f.name] in help_text, (f.name, docs[f.name])
 
 
-def test_no_command_help_shows_an_escaped_percent_sign(capsys, monkeypatch):
+def test_every_command_has_help_and_none_shows_an_escaped_percent_sign(capsys, monkeypatch):
     # argparse %-formats argument help but prints a description as written, so a "%%" meant
     # for the one shows up doubled in the other.
-    from stackrl.cli import COMMANDS
-
     monkeypatch.setenv("COLUMNS", "400")
     for command in COMMANDS:
         try:
