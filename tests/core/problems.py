@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import jax
 import jax.numpy as jnp
 
@@ -96,3 +98,60 @@ def equations(jaxpr):
                 inner = getattr(sub, "jaxpr", sub)
                 if hasattr(inner, "eqns"):
                     yield from equations(inner)
+
+
+class TDProblem(NamedTuple):
+    """A TD-follower problem: actor θ, critic w, target critic, and a batch of transitions."""
+
+    theta: Any
+    w: Any
+    w_target: Any
+    obs: jax.Array
+    act: jax.Array
+    rew: jax.Array
+    next_obs: jax.Array
+    done: jax.Array
+
+
+GAMMA = 0.9
+
+
+def make_td_problem(seed, obs_dim=3, act_dim=2, hidden=(4,), batch=8, dtype=jnp.float64):
+    """Random θ, w, w̄ and transitions (a fifth of them terminal)."""
+    theta, w, obs, _ = make_problem(seed, obs_dim, act_dim, hidden, batch, dtype)
+    keys = jax.random.split(jax.random.PRNGKey(1000 + seed), 5)
+    w_target = mlp_params(keys[0], (obs_dim + act_dim, *hidden, 1), dtype)
+    act = jnp.tanh(jax.random.normal(keys[1], (batch, act_dim), dtype))
+    rew = jax.random.normal(keys[2], (batch,), dtype)
+    next_obs = jax.random.normal(keys[3], (batch, obs_dim), dtype)
+    done = (jax.random.uniform(keys[4], (batch,)) < 0.2).astype(dtype)
+    return TDProblem(theta, w, w_target, obs, act, rew, next_obs, done)
+
+
+def td_functions(p: TDProblem, q=q_fn):
+    """``objective(θ, w) = mean Q_w(s, π_θ(s))`` and the TD follower's residuals
+    ``r_i(θ, w) = Q_w(s_i, a_i) - (rew_i + γ(1 - d_i) Q_w̄(s'_i, π_θ(s'_i)))``; also the
+    backup ``y(θ)``."""
+
+    def backup(theta):
+        return p.rew + GAMMA * (1 - p.done) * q(p.w_target, p.next_obs, pi_fn(theta, p.next_obs))
+
+    def objective(theta, w):
+        return jnp.mean(q(w, p.obs, pi_fn(theta, p.obs)))
+
+    def residual(theta, w):
+        return q(w, p.obs, p.act) - backup(theta)
+
+    return objective, residual, backup
+
+
+def paper_functions(theta, w, obs, targets, q=q_fn):
+    """The seed paper's follower as an instance: ``r_i = Q_w(s_i, π_θ(s_i)) - y_i``."""
+
+    def objective(theta, w):
+        return jnp.mean(q(w, obs, pi_fn(theta, obs)))
+
+    def residual(theta, w):
+        return q(w, obs, pi_fn(theta, obs)) - targets
+
+    return objective, residual

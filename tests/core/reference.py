@@ -124,3 +124,73 @@ def listing_transcription(q_fn, pi_fn, theta, w, obs):
     )
     para_grad = dq_dtheta_stack[:, 0]
     return ut(jnp.asarray(-para_grad))
+
+
+def dense_leader_matrices(
+    objective_fn, loss_fn, leader, follower, curvature="hessian", residual_fn=None
+):
+    """``∇xJ``, ``∇yJ``, ``K1`` (|x| x |y|), ``K2`` (|y| x |y|) as explicit float matrices.
+
+    ``curvature="hessian"``: the second derivatives of ``loss_fn(x, y)``; ``"gauss-newton"``:
+    ``K1 = (2/B) Rxᵀ Ry``, ``K2 = (2/B) Ryᵀ Ry`` from the full Jacobians of ``residual_fn``."""
+    xf, ux = ravel_pytree(leader)
+    yf, uy = ravel_pytree(follower)
+
+    def obj(a, b):
+        return objective_fn(ux(a), uy(b))
+
+    gx, gy = jax.grad(obj, argnums=(0, 1))(xf, yf)
+    if curvature == "hessian":
+
+        def loss(a, b):
+            return loss_fn(ux(a), uy(b))
+
+        k1 = jax.jacobian(jax.grad(loss, argnums=1), argnums=0)(xf, yf).T
+        k2 = jax.hessian(loss, argnums=1)(xf, yf)
+    else:
+
+        def res(a, b):
+            return residual_fn(ux(a), uy(b))
+
+        rx = jax.jacobian(res, argnums=0)(xf, yf)
+        ry = jax.jacobian(res, argnums=1)(xf, yf)
+        s = 2.0 / rx.shape[0]
+        k1, k2 = s * rx.T @ ry, s * ry.T @ ry
+    return [np.asarray(m) for m in (gx, gy, k1, k2)], ux
+
+
+def reference_leader_direction(
+    objective_fn,
+    residual_fn,
+    theta,
+    w,
+    *,
+    curvature="gauss-newton",
+    solver="exact",
+    block_size=1,
+    cg_iters=5,
+    damping=1e-5,
+    loss_fn=None,
+):
+    """``D = ∇θJ - K1 (K2 + λI)^-1 ∇wJ`` from dense matrices; the follower loss is
+    ``mean r²`` unless ``loss_fn`` is given (then Hessian curvature only)."""
+    if loss_fn is None:
+
+        def loss_fn(t, w_):
+            return jnp.mean(residual_fn(t, w_) ** 2)
+
+    (gt, gw, k1, k2), ut = dense_leader_matrices(
+        objective_fn,
+        loss_fn,
+        theta,
+        w,
+        "hessian" if curvature == "none" else curvature,
+        residual_fn,
+    )
+    if curvature == "none":
+        return ut(jnp.asarray(gt))
+    if solver == "block":
+        k2 = k2 * block_mask(w, block_size)
+    a = k2 + damping * np.eye(k2.shape[0])
+    x = numpy_cg(a, gw, cg_iters) if solver == "cg" else np.linalg.solve(a, gw)
+    return ut(jnp.asarray(gt - k1 @ x))

@@ -360,11 +360,11 @@ def _solve_gauss_newton(ops: _RowOps, grad_w_j, solver, block_size, cg_iters, da
     """``s·Hᵀ G (s·GᵀG + λI)^-1 ∇wJ`` (or its block / CG approximation) and the CG residual."""
     scale = ops.scale
     if solver == "exact" and ops.n_rows < grad_w_j.shape[0]:
-        # K1 (λI + sGᵀG)^-1 Gᵀu = s Hᵀ (GGᵀ) (λI + sGGᵀ)^-1 u: an R x R system.
-        gram = ops.gram()
+        # K1 (λI + sGᵀG)^-1 b = s Hᵀ (λI + sGGᵀ)^-1 G b (push-through): an R x R system, and
+        # no |w| x |w| matrix. (Woodbury's λ^-1 (b - sGᵀ(...)^-1 G b) cancels in float32.)
         eye = jnp.eye(ops.n_rows, dtype=grad_w_j.dtype)
-        z = dense_solve(damping * eye + scale * gram, ops.u)
-        return scale * ops.ht_times(gram @ z), jnp.array(jnp.nan, grad_w_j.dtype)
+        z = dense_solve(damping * eye + scale * ops.gram(), ops.g_times(grad_w_j))
+        return scale * ops.ht_times(z), jnp.array(jnp.nan, grad_w_j.dtype)
     residual = jnp.array(jnp.nan, grad_w_j.dtype)
     if solver == "exact":
         rows = ops.rows()
@@ -383,7 +383,6 @@ class _RowOps(NamedTuple):
     """Gauss-Newton rows ``G`` (R x |w|) and ``H`` (R x |θ|) as operators (module docstring)."""
 
     scale: float
-    u: jax.Array  # (R,): ∇wJ = Gᵀu
     n_rows: int
     g_times: Callable  # v (|w|,) -> G v (R,)
     gt_times: Callable  # r (R,) -> Gᵀ r (|w|,)
@@ -434,7 +433,6 @@ def _factored_gauss_newton(
     u = jnp.full((batch,), 1.0 / batch, theta_flat.dtype)
     ops = _RowOps(
         scale=2.0 / batch,
-        u=u,
         n_rows=batch,
         g_times=g_times,
         gt_times=gt_times,
@@ -556,7 +554,6 @@ def actor_direction_and_info(
 
             ops = _RowOps(
                 scale=2.0 / batch,
-                u=jnp.full((batch,), 1.0 / batch, dtype),
                 n_rows=batch,
                 g_times=g_times,
                 gt_times=lambda r: gt_times_fn(r)[0],
@@ -568,7 +565,6 @@ def actor_direction_and_info(
         else:  # batch-mean: the single row ∇wJ / ∇θJ
             ops = _RowOps(
                 scale=2.0,
-                u=jnp.ones((1,), dtype),
                 n_rows=1,
                 g_times=lambda v: jnp.vdot(grad_w_j, v)[None],
                 gt_times=lambda r: r[0] * grad_w_j,
@@ -666,5 +662,310 @@ def actor_direction(
         q_taps=q_taps,
         piecewise_linear_critic=piecewise_linear_critic,
         loss_hessian=loss_hessian,
+    )
+    return direction
+
+
+# -- The generic leader direction: any objective, any follower ---------------------------------
+#
+# The paper's follower above is one instance of a follower that minimises a mean of squared
+# residuals L(θ, w) = mean_i r_i(θ, w)²; the critic's own TD loss with the live actor in the
+# backup (Zheng et al., AAAI 2022) is another. docs/method.md §8 derives both.
+
+ObjectiveFn = Callable[[PyTree, PyTree], Any]  # (leader, follower) -> J, or (J, aux)
+ResidualFn = Callable[[PyTree, PyTree], jax.Array]  # (θ, w) -> (B,)
+# w -> one LeafFactor per array of w: the residuals' w-Jacobian as per-layer outer products.
+FactorsFn = Callable[[PyTree], PyTree]
+
+
+class LeaderInfo(NamedTuple):
+    """What a leader direction saw besides ``D``."""
+
+    grad_leader_j: PyTree  # ∇J in the leader's parameters (the uncorrected gradient)
+    cg_residual: jax.Array  # relative residual of the last CG iterate; NaN without CG
+    aux: Any  # what the objective returned beside J (``has_aux``), else None
+
+
+def _grads_of_objective(objective_fn, x_flat, y_flat, unravel_x, unravel_y, has_aux, both=True):
+    def objective(xf, yf):
+        out = objective_fn(unravel_x(xf), unravel_y(yf))
+        return out if has_aux else (out, None)
+
+    argnums = (0, 1) if both else 0
+    return jax.grad(objective, argnums=argnums, has_aux=True)(x_flat, y_flat)
+
+
+def _hessian_correction(
+    loss_flat,
+    x_flat,
+    y_flat,
+    b,
+    solver,
+    block_size,
+    cg_iters,
+    damping,
+    layout,
+    loss_hessian=None,
+    hessian_blocks=None,
+):
+    """``(∂²L/∂x∂y)(∂²L/∂y² + λI)^-1 b`` (or its block / CG form) and the CG residual, for a
+    scalar ``loss_flat(x_flat, y_flat)``; ``loss_hessian()`` gives ``∂²L/∂y²`` formed, and
+    ``hessian_blocks(b)`` solves with the block diagonal, where a cheaper way is known."""
+    grad_y = jax.grad(loss_flat, argnums=1)
+    residual = jnp.array(jnp.nan, b.dtype)
+    if solver == "cg":
+        _, hvp = jax.linearize(lambda yf: grad_y(x_flat, yf), y_flat)
+        z, residual = conjugate_gradient(lambda v: hvp(v) + damping * v, b, cg_iters)
+    elif solver == "block" and hessian_blocks is not None:
+        z = hessian_blocks(b)
+    else:
+        if loss_hessian is not None:
+            hessian = loss_hessian()
+        else:
+            hessian = jax.hessian(loss_flat, argnums=1)(x_flat, y_flat)
+        if solver == "exact":
+            eye = jnp.eye(b.shape[0], dtype=b.dtype)
+            z = dense_solve(hessian + damping * eye, b)
+        else:
+            z = block_solve_from_matrix(hessian, damping, b, block_size, layout)
+    # ∂²L/∂x∂y z = ∇x <∇yL(x, y), z>: one reverse pass through a gradient.
+    cross = jax.grad(lambda xf: jnp.vdot(grad_y(xf, y_flat), z))(x_flat)
+    return cross, residual
+
+
+def total_derivative_and_info(
+    objective_fn: ObjectiveFn,
+    follower_loss_fn: Callable[[PyTree, PyTree], jax.Array],
+    leader: PyTree,
+    follower: PyTree,
+    *,
+    solver: str = "exact",
+    block_size: int = 1,
+    cg_iters: int = 5,
+    damping: float = 1e-5,
+    has_aux: bool = False,
+) -> tuple[PyTree, LeaderInfo]:
+    """The leader's ascent direction against a best-responding follower (implicit function
+    theorem), for any twice-differentiable scalar follower loss:
+
+        D = ∇xJ − (∂²L/∂x∂y) (∂²L/∂y² + damping·I)^-1 ∇yJ
+
+    ``objective_fn(x, y) -> J`` (ascended by the leader ``x``; ``(J, aux)`` with ``has_aux``),
+    ``follower_loss_fn(x, y) -> L`` (minimised by the follower ``y``). ``solver``: ``"exact"``
+    (dense ``|y| x |y|`` Hessian), ``"block"`` (its block diagonal inside each array of ``y``),
+    ``"cg"`` (``cg_iters`` matrix-free CG steps from zero on Hessian-vector products). This is
+    the ``curvature="hessian"`` mode of :func:`stackelberg_direction` and, with the critic as
+    leader and the actor as follower (``L = -J_actor``), Zheng et al.'s critic-leader update.
+    """
+    validate_direction_options("hessian", solver, block_size, cg_iters, damping, "per-sample", -1)
+    x_flat, unravel_x = ravel_pytree(leader)
+    y_flat, unravel_y = ravel_pytree(follower)
+    (grad_x, grad_y), aux = _grads_of_objective(
+        objective_fn, x_flat, y_flat, unravel_x, unravel_y, has_aux
+    )
+
+    def loss_flat(xf, yf):
+        return follower_loss_fn(unravel_x(xf), unravel_y(yf))
+
+    cross, residual = _hessian_correction(
+        loss_flat,
+        x_flat,
+        y_flat,
+        grad_y,
+        solver,
+        block_size,
+        cg_iters,
+        damping,
+        leaf_layout(follower),
+    )
+    info = LeaderInfo(unravel_x(grad_x), residual, aux)
+    return unravel_x(grad_x - cross), info
+
+
+def _check_factors(factors: PyTree, w: PyTree) -> list[LeafFactor]:
+    leaves = jax.tree_util.tree_leaves(factors, is_leaf=lambda x: isinstance(x, LeafFactor))
+    layout = leaf_layout(w)
+    if len(leaves) != len(layout) or not all(
+        isinstance(f, LeafFactor) and f.a.shape[1] * f.d.shape[1] == n
+        for f, (_, n) in zip(leaves, layout, strict=False)
+    ):
+        raise ValueError(
+            "residual_factors must return one LeafFactor per parameter array of w, in leaf "
+            "order, with a.shape[1] * d.shape[1] equal to that array's size"
+        )
+    return leaves
+
+
+def stackelberg_direction_and_info(
+    objective_fn: ObjectiveFn,
+    residual_fn: ResidualFn,
+    theta: PyTree,
+    w: PyTree,
+    *,
+    curvature: str = "gauss-newton",
+    solver: str = "exact",
+    block_size: int = 1,
+    cg_iters: int = 5,
+    damping: float = 1e-5,
+    has_aux: bool = False,
+    residual_factors: FactorsFn | None = None,
+    loss_hessian: Callable[[PyTree, PyTree], jax.Array] | None = None,
+    piecewise_linear: bool = False,
+) -> tuple[PyTree, LeaderInfo]:
+    """:func:`stackelberg_direction` plus :class:`LeaderInfo` (``∇θJ``, the CG residual and
+    the objective's aux)."""
+    validate_direction_options(curvature, solver, block_size, cg_iters, damping, "per-sample", -1)
+    theta_flat, unravel_theta = ravel_pytree(theta)
+    w_flat, unravel_w = ravel_pytree(w)
+    dtype = theta_flat.dtype
+    nan = jnp.array(jnp.nan, dtype)
+    if curvature == "none":
+        grad_theta, aux = _grads_of_objective(
+            objective_fn, theta_flat, w_flat, unravel_theta, unravel_w, has_aux, both=False
+        )
+        return unravel_theta(grad_theta), LeaderInfo(unravel_theta(grad_theta), nan, aux)
+    (grad_theta, grad_w), aux = _grads_of_objective(
+        objective_fn, theta_flat, w_flat, unravel_theta, unravel_w, has_aux
+    )
+    layout = leaf_layout(w)
+
+    def residuals(th_flat, wf):
+        return residual_fn(unravel_theta(th_flat), unravel_w(wf))
+
+    r, rtheta_vjp = jax.vjp(lambda th: residuals(th, w_flat), theta_flat)
+    batch = r.shape[0]
+    scale = 2.0 / batch
+
+    def factor_leaves():
+        return _check_factors(residual_factors(w), w)
+
+    def rows():  # Rw, (B, |w|): B reverse passes; the reference path for a generic follower
+        return jax.jacrev(lambda wf: residuals(theta_flat, wf))(w_flat)
+
+    if curvature == "hessian":
+        blocks = None
+        if piecewise_linear:  # blocks of ∂²L/∂w² inside each array are Gauss-Newton blocks
+
+            def blocks(b):
+                leaves = factor_leaves() if residual_factors else _split_rows(rows(), layout)
+                return _block_solve_leaves(leaves, scale, damping, b, block_size, layout)
+
+        def loss_flat(th_flat, wf):
+            return jnp.mean(residuals(th_flat, wf) ** 2)
+
+        hessian = None if loss_hessian is None else (lambda: loss_hessian(theta, w))
+        correction, cg_residual = _hessian_correction(
+            loss_flat,
+            theta_flat,
+            w_flat,
+            grad_w,
+            solver,
+            block_size,
+            cg_iters,
+            damping,
+            layout,
+            loss_hessian=hessian,
+            hessian_blocks=blocks,
+        )
+    else:  # gauss-newton: K2 = s RwᵀRw, K1 = s RθᵀRw
+        if residual_factors is not None:
+            leaves = factor_leaves()
+            ops = _RowOps(
+                scale=scale,
+                n_rows=batch,
+                g_times=lambda v: sum(
+                    f.times(v[o : o + n]) for f, (o, n) in zip(leaves, layout, strict=True)
+                ),
+                gt_times=lambda q: jnp.concatenate([f.t_times(q) for f in leaves]),
+                ht_times=lambda q: rtheta_vjp(q)[0],
+                rows=lambda: jnp.concatenate([f.rows() for f in leaves], axis=1),
+                gram=lambda: sum(f.gram() for f in leaves),
+                leaves=lambda: leaves,
+            )
+        else:
+            _, rw_times = jax.linearize(lambda wf: residuals(theta_flat, wf), w_flat)
+            _, rwt_vjp = jax.vjp(lambda wf: residuals(theta_flat, wf), w_flat)
+            ops = _RowOps(
+                scale=scale,
+                n_rows=batch,
+                g_times=rw_times,
+                gt_times=lambda q: rwt_vjp(q)[0],
+                ht_times=lambda q: rtheta_vjp(q)[0],
+                rows=rows,
+                gram=lambda: (lambda g: g @ g.T)(rows()),
+                leaves=lambda: _split_rows(rows(), layout),
+            )
+        correction, cg_residual = _solve_gauss_newton(
+            ops, grad_w, solver, block_size, cg_iters, damping, layout
+        )
+    info = LeaderInfo(unravel_theta(grad_theta), cg_residual, aux)
+    return unravel_theta(grad_theta - correction), info
+
+
+def stackelberg_direction(
+    objective_fn: ObjectiveFn,
+    residual_fn: ResidualFn,
+    theta: PyTree,
+    w: PyTree,
+    *,
+    curvature: str = "gauss-newton",
+    solver: str = "exact",
+    block_size: int = 1,
+    cg_iters: int = 5,
+    damping: float = 1e-5,
+    has_aux: bool = False,
+    residual_factors: FactorsFn | None = None,
+    loss_hessian: Callable[[PyTree, PyTree], jax.Array] | None = None,
+    piecewise_linear: bool = False,
+) -> PyTree:
+    """The leader's ascent direction for a follower that minimises ``L = mean_i r_i²``:
+
+        D = ∇θJ − K1 (K2 + damping·I)^-1 ∇wJ
+
+    Args:
+        objective_fn: ``objective_fn(theta, w) -> J``, the scalar the leader ascends
+            (``(J, aux)`` with ``has_aux``).
+        residual_fn: ``residual_fn(theta, w) -> (B,)``, the follower's residuals ``r_i``. The
+            seed paper's follower is ``Q_w(s_i, π_θ(s_i)) − y_i`` with ``y_i`` fixed; the TD
+            follower is ``Q_w(s_i, a_i) − y_i(θ)`` with the live actor in the backup.
+        theta, w: leader and follower parameters, any pytrees of arrays.
+        curvature: ``"none"`` (``D = ∇θJ``), ``"hessian"`` (``K1 = ∂²L/∂θ∂w``,
+            ``K2 = ∂²L/∂w²``) or ``"gauss-newton"`` (``K1 = (2/B) Rθᵀ Rw``,
+            ``K2 = (2/B) Rwᵀ Rw``, the residuals' Jacobians ``Rθ``, ``Rw``).
+        solver: ``"exact"`` (Gauss-Newton with ``B < |w|``: through the ``B x B`` system
+            ``λI + (2/B) Rw Rwᵀ``, never a ``|w| x |w|`` matrix), ``"block"`` (block diagonal
+            of ``K2``, ``block_size`` consecutive entries inside each array of ``w``,
+            row-major, the last block of an array smaller), ``"cg"`` (``cg_iters`` CG steps from
+            zero, matrix-free).
+        damping: ``λ >= 0`` added to ``K2``.
+        residual_factors: optional ``w -> pytree of LeafFactor``, ``Rw`` as per-layer outer
+            products (``critic_taps(w, obs, act).factors`` for a dense critic evaluated at the
+            buffer's actions). Gauss-Newton then takes ``Rw v``, ``Rwᵀ q``, ``Rw Rwᵀ`` and the
+            blocks from them; the same direction up to rounding.
+        loss_hessian: optional ``(theta, w) -> ∂²L/∂w²`` in ``ravel_pytree(w)`` order, used
+            where the Hessian is formed (``"hessian"`` with ``"exact"``, or ``"block"`` without
+            ``piecewise_linear``) instead of ``jax.hessian``.
+        piecewise_linear: declare that each ``r_i`` is piecewise linear in the pre-activation
+            of every layer of ``w`` (a ReLU critic): the Hessian's blocks inside an array are
+            then Gauss-Newton blocks, and ``"hessian"`` with ``"block"`` forms no Hessian.
+
+    Returns:
+        A pytree shaped like ``theta``; feed ``-D`` to a minimising optimiser. Jittable and
+        vmappable; computed in the parameters' dtype.
+    """
+    direction, _ = stackelberg_direction_and_info(
+        objective_fn,
+        residual_fn,
+        theta,
+        w,
+        curvature=curvature,
+        solver=solver,
+        block_size=block_size,
+        cg_iters=cg_iters,
+        damping=damping,
+        has_aux=has_aux,
+        residual_factors=residual_factors,
+        loss_hessian=loss_hessian,
+        piecewise_linear=piecewise_linear,
     )
     return direction

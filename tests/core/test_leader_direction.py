@@ -1,0 +1,346 @@
+"""The generic leader direction (``stackelberg_direction``, ``total_derivative_and_info``) for
+both followers, against a dense reference built from ``jax.hessian`` / ``jax.jacobian``."""
+
+from __future__ import annotations
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.flatten_util import ravel_pytree
+
+from stackrl.core import stackelberg
+from tests.core.problems import (
+    GAMMA,
+    make_problem,
+    make_td_problem,
+    n_params,
+    paper_functions,
+    pi_fn,
+    q_fn,
+    q_fn_relu,
+    q_hessian_relu,
+    q_taps,
+    q_taps_relu,
+    td_functions,
+)
+from tests.core.reference import reference_direction, reference_leader_direction
+
+
+@pytest.fixture(autouse=True)
+def x64():
+    with jax.enable_x64(True):
+        yield
+
+
+def flat(tree):
+    return np.asarray(ravel_pytree(tree)[0])
+
+
+def rel_err(a, b):
+    a, b = flat(a), flat(b)
+    return np.linalg.norm(a - b) / max(np.linalg.norm(b), 1e-300)
+
+
+_cache = {}
+
+
+def direction(objective, residual, theta, w, **options):
+    """The function under test, jitted once per (functions, options)."""
+    key = (objective, residual, tuple(sorted(options.items())))
+    if key not in _cache:
+        _cache[key] = jax.jit(
+            lambda t, w_: stackelberg.stackelberg_direction(objective, residual, t, w_, **options)
+        )
+    return _cache[key](theta, w)
+
+
+MODES = [
+    dict(curvature="none"),
+    *[
+        dict(curvature=c, solver=s)
+        for c, s in itertools.product(["hessian", "gauss-newton"], ["exact", "block", "cg"])
+    ],
+]
+BATCHES = [8, 40]  # |w| = 29: B < |w| and B > |w|
+
+
+def mode_id(mode):
+    return "-".join(str(v) for v in mode.values())
+
+
+def followers(seed, batch):
+    """Both followers on one random problem: (name, objective, residual, θ, w)."""
+    p = make_td_problem(seed, batch=batch)
+    objective, residual, _ = td_functions(p)
+    _, _, _, y = make_problem(seed, batch=batch)
+    paper_obj, paper_res = paper_functions(p.theta, p.w, p.obs, y)
+    return [
+        ("td", objective, residual, p.theta, p.w),
+        ("paper", paper_obj, paper_res, p.theta, p.w),
+    ]
+
+
+@pytest.mark.parametrize("mode", MODES, ids=mode_id)
+@pytest.mark.parametrize("batch", BATCHES)
+def test_every_mode_matches_the_dense_reference_for_both_followers(mode, batch):
+    for seed in [0, 1]:
+        for name, objective, residual, theta, w in followers(seed, batch):
+            assert (batch < n_params(w)) == (batch == 8)
+            for block_size, damping in [(1, 1e-5), (3, 1e-2)]:
+                kw = dict(mode, block_size=block_size, cg_iters=4, damping=damping)
+                got = direction(objective, residual, theta, w, **kw)
+                want = reference_leader_direction(objective, residual, theta, w, **kw)
+                assert rel_err(got, want) < 1e-6, (name, seed, kw)
+
+
+@pytest.mark.parametrize("mode", MODES, ids=mode_id)
+def test_the_paper_follower_instance_is_actor_direction(mode):
+    # actor_direction (sign -1, per-sample) is the generic direction with r = Q(s, π(s)) - y.
+    theta, w, obs, y = make_problem(2, batch=8)
+    objective, residual = paper_functions(theta, w, obs, y)
+    kw = dict(mode, block_size=2, cg_iters=4, damping=1e-3)
+    got = direction(objective, residual, theta, w, **kw)
+    want = stackelberg.actor_direction(q_fn, pi_fn, theta, w, obs, y, **kw)
+    assert rel_err(got, want) < 1e-9
+
+
+def test_td_follower_correction_is_not_zero_and_target_actor_gives_none():
+    # With the live actor in the backup the correction moves D off ∇θJ; with the target actor
+    # (y independent of θ) K1 = 0 and D = ∇θJ exactly: why the trainer refuses that preset.
+    p = make_td_problem(3, batch=8)
+    objective, residual, _ = td_functions(p)
+    dpg = direction(objective, residual, p.theta, p.w, curvature="none")
+    gn = direction(objective, residual, p.theta, p.w, curvature="gauss-newton", damping=1e-3)
+    assert rel_err(gn, dpg) > 1e-2
+    fixed = td_functions(p)[2](p.theta)
+
+    def residual_target(theta, w):
+        return q_fn(w, p.obs, p.act) - jax.lax.stop_gradient(fixed)
+
+    for curvature in ["hessian", "gauss-newton"]:
+        d = direction(objective, residual_target, p.theta, p.w, curvature=curvature)
+        np.testing.assert_allclose(flat(d), flat(dpg), rtol=0, atol=1e-14)
+
+
+FACTORED = [
+    dict(curvature="gauss-newton", solver=s, block_size=o)
+    for s, o in [("exact", 1), ("block", 1), ("block", 2), ("block", 3), ("cg", 1)]
+]
+
+
+@pytest.mark.parametrize("mode", FACTORED, ids=mode_id)
+@pytest.mark.parametrize("batch", BATCHES)
+def test_factored_td_follower_equals_the_generic_one(mode, batch):
+    # Rw from per-layer factors at the buffer's actions (the learner's fast path).
+    p = make_td_problem(4, batch=batch)
+    objective, residual, _ = td_functions(p)
+
+    def factors(w):
+        return q_taps(w, p.obs, p.act).factors
+
+    kw = dict(mode, cg_iters=4, damping=1e-3)
+    got = direction(objective, residual, p.theta, p.w, residual_factors=factors, **kw)
+    want = reference_leader_direction(objective, residual, p.theta, p.w, **kw)
+    assert rel_err(got, want) < 1e-9
+    assert rel_err(got, direction(objective, residual, p.theta, p.w, **kw)) < 1e-9
+
+
+@pytest.mark.parametrize("batch", BATCHES)
+def test_relu_td_follower_hessian_shortcuts_equal_the_reference(batch):
+    # ReLU critic: the closed-form Hessian (exact) and the Gauss-Newton blocks of the Hessian
+    # (block, piecewise_linear) give the dense-reference Hessian direction.
+    p = make_td_problem(5, batch=batch)
+    objective, residual, backup = td_functions(p, q=q_fn_relu)
+    for solver, block_size in [("exact", 1), ("block", 1), ("block", 3)]:
+        kw = dict(curvature="hessian", solver=solver, block_size=block_size, damping=1e-3)
+        want = reference_leader_direction(objective, residual, p.theta, p.w, **kw)
+        got = direction(
+            objective,
+            residual,
+            p.theta,
+            p.w,
+            loss_hessian=lambda t, w: q_hessian_relu(w, p.obs, p.act, backup(t)),
+            residual_factors=lambda w: q_taps_relu(w, p.obs, p.act).factors,
+            piecewise_linear=True,
+            **kw,
+        )
+        assert rel_err(got, want) < 1e-9, (solver, block_size)
+    # The residual terms matter: Gauss-Newton is another direction here.
+    gn = direction(objective, residual, p.theta, p.w, curvature="gauss-newton", damping=1e-3)
+    assert rel_err(gn, want) > 1e-3
+
+
+@pytest.mark.parametrize(
+    "mode",
+    [
+        dict(curvature="gauss-newton", solver="exact"),
+        dict(curvature="gauss-newton", solver="block", block_size=4),
+        dict(curvature="gauss-newton", solver="cg", cg_iters=5),
+        dict(curvature="hessian", solver="exact"),
+        dict(curvature="hessian", solver="cg", cg_iters=10),
+    ],
+    ids=mode_id,
+)
+def test_paper_sized_td_follower_matches_dense_reference(mode):
+    # HalfCheetah's dimensions, 16x16 networks, B = 100 (|w| = 673).
+    p = make_td_problem(6, obs_dim=17, act_dim=6, hidden=(16, 16), batch=100)
+    objective, residual, _ = td_functions(p)
+    kw = dict(mode, damping=1e-3)
+    got = direction(objective, residual, p.theta, p.w, **kw)
+    want = reference_leader_direction(objective, residual, p.theta, p.w, **kw)
+    assert rel_err(got, want) < 1e-6
+
+
+def test_jit_vmap_and_float32():
+    problems = [make_td_problem(s, batch=8) for s in range(2)]
+
+    def d(p, **kw):
+        objective, residual, _ = td_functions(p)
+        return stackelberg.stackelberg_direction(objective, residual, p.theta, p.w, **kw)
+
+    kw = dict(curvature="gauss-newton", solver="exact", damping=1e-2)
+    singles = [jax.jit(lambda p: d(p, **kw))(p) for p in problems]
+    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *problems)
+    batched = jax.jit(jax.vmap(lambda p: d(p, **kw)))(stacked)
+    for i, want in enumerate(singles):
+        assert rel_err(jax.tree_util.tree_map(lambda x, i=i: x[i], batched), want) < 1e-9
+    p32 = jax.tree_util.tree_map(lambda x: x.astype(jnp.float32), problems[0])
+    d32 = jax.jit(lambda p: d(p, **kw))(p32)
+    assert all(x.dtype == jnp.float32 for x in jax.tree_util.tree_leaves(d32))
+    assert rel_err(d32, singles[0]) < 1e-3
+
+
+# -- What the exact direction becomes, for each follower ---------------------------------
+
+
+def _damped(objective, residual, theta, w, damping):
+    return flat(
+        direction(
+            objective, residual, theta, w, curvature="gauss-newton", solver="exact", damping=damping
+        )
+    )
+
+
+def test_interpolating_td_critic_direction_is_the_kernel_regression_formula():
+    # |w| >= B, λ -> 0: D = ∇θJ + (∂y/∂θ)ᵀ (Rw Rwᵀ)^-1 Rw ∇wJ (docs/method.md §8), and it
+    # does not vanish, unlike the paper follower's (property 3).
+    for seed in [0, 1]:
+        p = make_td_problem(seed, batch=8)
+        objective, residual, backup = td_functions(p)
+        tf, ut = ravel_pytree(p.theta)
+        wf, uw = ravel_pytree(p.w)
+        gt, gw = jax.grad(lambda a, b, f=objective, ut=ut, uw=uw: f(ut(a), uw(b)), argnums=(0, 1))(
+            tf, wf
+        )
+        rw = jax.jacobian(lambda b, f=residual, t=p.theta, uw=uw: f(t, uw(b)))(wf)
+        dy = jax.jacobian(lambda a, f=backup, ut=ut: f(ut(a)))(tf)  # (B, |θ|)
+        c = np.linalg.solve(np.asarray(rw @ rw.T), np.asarray(rw @ gw))
+        want = np.asarray(gt) + np.asarray(dy).T @ c
+        got = _damped(objective, residual, p.theta, p.w, 1e-12)
+        assert np.linalg.norm(got - want) / np.linalg.norm(want) < 1e-5, seed
+        assert np.linalg.norm(got) / np.linalg.norm(gt) > 0.1, seed
+        # The correction's rows are γ(1 - d_i) ∇θ Q̄(s'_i, π_θ(s'_i)): terminal rows drop out.
+        assert np.allclose(np.asarray(dy)[np.asarray(p.done) == 1], 0.0)
+        assert GAMMA < 1
+
+
+def _no_output_bias_q(w, obs, act):
+    """The problems' tanh critic without its output bias (its last layer's b is ignored)."""
+    x = jnp.concatenate([obs, act], axis=-1)
+    for layer in w[:-1]:
+        x = jnp.tanh(x @ layer["w"] + layer["b"])
+    return (x @ w[-1]["w"])[:, 0]
+
+
+def test_paper_direction_vanishes_for_b_above_w_with_an_output_bias():
+    # Property 3 holds for |w| >= B. For B > |w| the exact response projects u = 1/B onto the
+    # column space of G; an output bias puts the all-ones vector there, so D -> 0 anyway, in
+    # proportion to λ. Without an output bias D levels off at a nonzero floor (small here:
+    # the hidden biases' columns are nearly constant too).
+    for seed in [0, 1]:
+        theta, w, obs, y = make_problem(seed, hidden=(2,), batch=40)
+        assert n_params(w) < 40
+        with_bias = paper_functions(theta, w, obs, y)
+        without = paper_functions(theta, w, obs, y, q=_no_output_bias_q)
+        lams = [1e-4, 1e-7, 1e-10]
+        for functions, vanishes in [(with_bias, True), (without, False)]:
+            dpg = np.linalg.norm(flat(direction(*functions, theta, w, curvature="none")))
+            ratios = [np.linalg.norm(_damped(*functions, theta, w, lam)) / dpg for lam in lams]
+            if vanishes:
+                assert ratios[2] < 1e-9 and ratios[0] / ratios[2] > 1e5, (seed, ratios)
+            else:
+                assert ratios[2] > 1e-3 and ratios[2] > 0.5 * ratios[1], (seed, ratios)
+
+
+# -- The critic as leader (Zheng et al.'s qleader) -------------------------------------------
+
+
+def critic_leader_functions(p):
+    """Leader x = w with objective -L_q(w, θ) (the TD loss, live actor in the backup);
+    follower y = θ with loss -J(θ, w)."""
+    objective, residual, _ = td_functions(p)
+
+    def leader_objective(w, theta):
+        return -jnp.mean(residual(theta, w) ** 2)
+
+    def follower_loss(w, theta):
+        return -objective(theta, w)
+
+    return leader_objective, follower_loss
+
+
+@pytest.mark.parametrize("solver", ["exact", "block", "cg"])
+@pytest.mark.parametrize("batch", BATCHES)
+def test_critic_leader_matches_dense_reference(solver, batch):
+    for seed in [0, 1]:
+        p = make_td_problem(seed, batch=batch)
+        leader_objective, follower_loss = critic_leader_functions(p)
+        kw = dict(solver=solver, block_size=3, cg_iters=6, damping=1e-2)
+        got, info = jax.jit(
+            lambda w, t, f=leader_objective, g=follower_loss, kw=kw: (
+                stackelberg.total_derivative_and_info(f, g, w, t, **kw)
+            )
+        )(p.w, p.theta)
+        want = reference_leader_direction(
+            leader_objective, None, p.w, p.theta, curvature="hessian", loss_fn=follower_loss, **kw
+        )
+        assert rel_err(got, want) < 1e-6, seed
+        plain = jax.grad(leader_objective)(p.w, p.theta)
+        assert rel_err(info.grad_leader_j, plain) < 1e-12
+        assert rel_err(got, plain) > 1e-3  # the correction is there
+        assert np.isnan(float(info.cg_residual)) == (solver != "cg")
+
+
+def test_options_are_checked_with_a_message_naming_the_field():
+    p = make_td_problem(0)
+    objective, residual, _ = td_functions(p)
+    for bad, field in [
+        (dict(curvature="fisher"), "curvature"),
+        (dict(solver="lu"), "solver"),
+        (dict(block_size=0), "block_size"),
+        (dict(damping=-1.0), "damping"),
+    ]:
+        with pytest.raises(ValueError, match=field):
+            stackelberg.stackelberg_direction(objective, residual, p.theta, p.w, **bad)
+
+    def bad_factors(w):
+        return q_taps(w, p.obs, p.act).factors[:1]
+
+    with pytest.raises(ValueError, match="one LeafFactor per parameter array"):
+        stackelberg.stackelberg_direction(
+            objective, residual, p.theta, p.w, residual_factors=bad_factors
+        )
+
+
+def test_reference_direction_agrees_with_the_old_reference_on_the_paper_follower():
+    # The two dense references are independent code; on the paper follower they agree.
+    theta, w, obs, y = make_problem(7, batch=8)
+    objective, residual = paper_functions(theta, w, obs, y)
+    for curvature in ["hessian", "gauss-newton"]:
+        kw = dict(curvature=curvature, solver="exact", damping=1e-3)
+        a = reference_leader_direction(objective, residual, theta, w, **kw)
+        b = reference_direction(q_fn, pi_fn, theta, w, obs, y, **kw)
+        assert rel_err(a, b) < 1e-9
