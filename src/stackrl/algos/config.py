@@ -25,6 +25,14 @@ from stackrl.core.stackelberg import CURVATURES, ESTIMATORS, SOLVERS
 DENSE_HESSIAN_LIMIT = 20_000
 
 
+# Damping of the TD-follower presets' exact Gauss-Newton solve: the B x B kernel system
+# λI + (2/B) Rw Rwᵀ of a trained critic is near-singular at λ = 1e-5 in float32; chosen on
+# measured batches (docs/method.md §8).
+TD_DAMPING = 1e-3
+
+BACKUP_ACTORS = ("target", "live")
+FOLLOWERS = ("paper", "td", "actor")
+
 # Precisions of the actor's direction (Config.direction_dtype).
 DIRECTION_DTYPES = ("float32", "float64")
 
@@ -112,6 +120,19 @@ class Config:
     direction_dtype: str = "float32"
     """Precision of the actor's direction (∇θJ, curvature, solve): `float32`, or `float64`
     (stored parameters, critic steps and Adam stay float32; x64 is on in the burst only)."""
+
+    backup_actor: str = "target"
+    """Actor in the critic's backup: `target` (the target actor, as DDPG/TD3) or `live` (the
+    actor being trained, as Zheng et al.'s Stackelberg code)."""
+    follower: str = "paper"
+    """Stackelberg follower: `paper` (the critic regressed at the policy's actions against
+    fixed targets, Eq. 7), `td` (the critic's own TD loss, the actor entering through the live
+    actor in the backup), or `actor` (the critic leads and the actor follows, maximising J)."""
+    simultaneous: bool = False
+    """Take the actor's direction at the critic before this gradient step's critic update (both
+    players' gradients at the same parameters, as Zheng et al.'s code), not after it."""
+    damping_decay: float = 0.0
+    """Damping schedule: damping * exp(-g / damping_decay) at gradient step g; 0 keeps it fixed."""
 
     eval_every: int = 5_000
     """Environment steps between evaluations (a row of progress.csv each)."""
@@ -204,6 +225,23 @@ _GN_BLOCK = dict(
     curvature="gauss-newton", solver="block", block_size=1, estimator="per-sample", sign=-1.0
 )
 _GN_CG = dict(curvature="gauss-newton", solver="cg", cg_iters=5, estimator="per-sample", sign=-1.0)
+_LIVE = dict(backup_actor="live")
+# The TD follower with the exact damped Gauss-Newton response (a B x B system per update).
+_TD_GN = dict(
+    **_LIVE, follower="td", curvature="gauss-newton", solver="exact", estimator="per-sample"
+)
+# Zheng et al.'s STDDPG as their code runs it: one critic, the live actor in the backup, exact
+# Hessian-vector products, 10 CG steps from zero, no regularisation (their default reg = 0,
+# decayed as reg * exp(-t / 1e5)), actor and critic gradients at the same parameters.
+_ZHENG = dict(
+    **_LIVE,
+    curvature="hessian",
+    solver="cg",
+    cg_iters=10,
+    damping=0.0,
+    damping_decay=1e5,
+    simultaneous=True,
+)
 _LISTING = dict(
     curvature="gauss-newton",
     solver="block",
@@ -261,6 +299,36 @@ ALGOS: dict[str, AlgoPreset] = {
             "fstd3-listing",
             "FSTD3 as the App. I listing runs it: batch-mean, sign +1",
             {**_TD3, **_LISTING},
+        ),
+        AlgoPreset(
+            "ddpg-live",
+            "DDPG with the live actor in the backup (the TD-follower ablation)",
+            {**_DDPG, **_NONE, **_LIVE},
+        ),
+        AlgoPreset(
+            "td3-live",
+            "TD3 with the live actor in the backup (the TD-follower ablation)",
+            {**_TD3, **_NONE, **_LIVE},
+        ),
+        AlgoPreset(
+            "sddpg-td",
+            "Stackelberg DDPG, TD follower: exact damped Gauss-Newton response",
+            {**_DDPG, **_TD_GN, "damping": TD_DAMPING},
+        ),
+        AlgoPreset(
+            "std3-td",
+            "Stackelberg TD3, TD follower (Q1): exact damped Gauss-Newton response",
+            {**_TD3, **_TD_GN, "damping": TD_DAMPING},
+        ),
+        AlgoPreset(
+            "stddpg-zheng-actor-leads",
+            "Zheng et al.'s STDDPG, actor leads: TD follower, Hessian, 10 CG steps",
+            {**_DDPG, **_ZHENG, "follower": "td"},
+        ),
+        AlgoPreset(
+            "stddpg-zheng-critic-leads",
+            "Zheng et al.'s STDDPG, critic leads (their default): actor follows, 10 CG steps",
+            {**_DDPG, **_ZHENG, "follower": "actor"},
         ),
     ]
 }
@@ -418,6 +486,35 @@ def validate(cfg: Config) -> None:
         )
     _int(cfg, "block_size", 1)
     _int(cfg, "cg_iters", 1)
+    _float(cfg, "damping_decay", 0.0, inf, False, True)
+    if cfg.backup_actor not in BACKUP_ACTORS:
+        choices = ", ".join(BACKUP_ACTORS)
+        raise ConfigError(f"--backup-actor={cfg.backup_actor!r}: choose one of {choices}")
+    if cfg.follower not in FOLLOWERS:
+        raise ConfigError(f"--follower={cfg.follower!r}: choose one of {', '.join(FOLLOWERS)}")
+    if cfg.follower != "paper" and cfg.curvature != "none":
+        if cfg.backup_actor != "live":
+            raise ConfigError(
+                f"--follower={cfg.follower} with --backup-actor=target: the actor does not enter "
+                "the critic's TD loss, so the cross term K1 is 0 and the correction vanishes; "
+                "use --backup-actor=live (or --follower=paper, the seed paper's follower)"
+            )
+        if cfg.estimator != "per-sample" or cfg.sign != -1.0:
+            raise ConfigError(
+                f"--estimator={cfg.estimator} --sign={cfg.sign:g}: the batch-mean estimator and "
+                f"sign +1 are the seed paper's listing, not defined for --follower={cfg.follower};"
+                " use --estimator=per-sample --sign=-1"
+            )
+    if cfg.follower == "actor" and cfg.curvature == "gauss-newton":
+        raise ConfigError(
+            "--follower=actor --curvature=gauss-newton: the actor's loss -J is not a sum of "
+            "squares, so it has no Gauss-Newton form; use --curvature=hessian"
+        )
+    if cfg.simultaneous and cfg.critic_updates != 1:
+        raise ConfigError(
+            f"--simultaneous with --critic-updates={cfg.critic_updates}: both players' gradients "
+            "at the same parameters need one critic update per gradient step"
+        )
     if cfg.batch_size > cfg.buffer_size:
         raise ConfigError(
             f"--batch-size={cfg.batch_size} is larger than --buffer-size={cfg.buffer_size}"

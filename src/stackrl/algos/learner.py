@@ -18,7 +18,11 @@ import optax
 from stackrl.algos.config import Config
 from stackrl.core.losses import critic_loss, td_backup
 from stackrl.core.networks import Actor, Critic, critic_loss_hessian, critic_taps
-from stackrl.core.stackelberg import actor_direction_and_info
+from stackrl.core.stackelberg import (
+    actor_direction_and_info,
+    stackelberg_direction_and_info,
+    total_derivative_and_info,
+)
 
 PyTree = Any
 
@@ -129,39 +133,111 @@ class Learner:
         """Every critic of the ensemble, shape ``(n_critics, B)``."""
         return jax.vmap(self.q, in_axes=(0, None, None))(critic, obs, act)
 
-    def _critic_step(self, state: TrainState, batch: Batch):
+    def backup(self, theta: PyTree, critic_target: PyTree, batch: Batch, differentiable=False):
+        """The critic's backup ``y`` through actor ``theta`` (target or live, ``backup_actor``);
+        ``differentiable``: not stopped, a function of ``theta`` (the TD follower)."""
         cfg = self.cfg
-        y = td_backup(
-            lambda obs: self.pi(state.actor_target, obs),
-            lambda obs, act: self.q_all(state.critic_target, obs, act),
+        return td_backup(
+            lambda obs: self.pi(theta, obs),
+            lambda obs, act: self.q_all(critic_target, obs, act),
             batch,
             gamma=cfg.gamma,
             target_noise=cfg.target_noise,
             noise_clip=cfg.noise_clip,
-            low=jnp.asarray(self.low),
-            high=jnp.asarray(self.high),
+            low=jnp.asarray(self.low, batch.obs.dtype),
+            high=jnp.asarray(self.high, batch.obs.dtype),
+            differentiable=differentiable,
         )
-        loss, grads = jax.value_and_grad(
-            lambda c: critic_loss(self.q_all(c, batch.obs, batch.act), y)
-        )(state.critic)
+
+    def backup_actor(self, state: TrainState) -> PyTree:
+        return state.actor if self.cfg.backup_actor == "live" else state.actor_target
+
+    def damping(self, grad_steps: jax.Array):
+        """``damping``, or its schedule ``damping * exp(-g / damping_decay)`` at step ``g``."""
+        cfg = self.cfg
+        if cfg.damping_decay == 0:
+            return cfg.damping
+        decay = jnp.exp(-grad_steps.astype(jnp.float32) / cfg.damping_decay)
+        return cfg.damping * decay
+
+    def _wide(self, tree):
+        """``tree`` in ``direction_dtype`` (float64 needs x64 mode while tracing)."""
+        if self.cfg.direction_dtype != "float64":
+            return tree
+        if jax.dtypes.canonicalize_dtype(jnp.float64) != jnp.float64:
+            raise RuntimeError(
+                "direction_dtype='float64' needs JAX's x64 mode while tracing: call "
+                "Learner.burst (which switches it on), or trace inside jax.enable_x64(True)"
+            )
+        return jax.tree_util.tree_map(lambda x: x.astype(jnp.float64), tree)
+
+    def _narrow(self, tree):
+        if self.cfg.direction_dtype != "float64":
+            return tree
+        return jax.tree_util.tree_map(lambda x: x.astype(jnp.float32), tree)
+
+    def _critic_step(self, state: TrainState, batch: Batch):
+        cfg = self.cfg
+        y = self.backup(self.backup_actor(state), state.critic_target, batch)
+        leader = {}
+        if cfg.follower == "actor" and cfg.is_stackelberg:
+            loss, grads, leader = self._critic_leader_gradient(state, batch)
+        else:
+            loss, grads = jax.value_and_grad(
+                lambda c: critic_loss(self.q_all(c, batch.obs, batch.act), y)
+            )(state.critic)
         updates, critic_opt = self.critic_tx.update(grads, state.critic_opt, state.critic)
         critic = optax.apply_updates(state.critic, updates)
-        return state._replace(critic=critic, critic_opt=critic_opt), (loss / self.n_critics, y)
+        state = state._replace(critic=critic, critic_opt=critic_opt)
+        return state, (loss / self.n_critics, y, leader)
 
-    def direction(self, theta: PyTree, w: PyTree, obs: jax.Array, y: jax.Array):
-        """The actor's direction and its :class:`DirectionInfo` for critic ``w``, computed in
-        ``direction_dtype`` and returned in float32 (the parameters' dtype)."""
+    def _critic_leader_gradient(self, state: TrainState, batch: Batch):
+        """The critic's TD-loss gradient as a leader's total derivative, the actor following
+        (best-responding) by ascending ``J`` (:func:`total_derivative_and_info`)."""
         cfg = self.cfg
-        wide = cfg.direction_dtype == "float64"
-        if wide:
-            if jax.dtypes.canonicalize_dtype(jnp.float64) != jnp.float64:
-                raise RuntimeError(
-                    "direction_dtype='float64' needs JAX's x64 mode while tracing: call "
-                    "Learner.burst (which switches it on), or trace inside jax.enable_x64(True)"
-                )
-            theta, w, obs, y = jax.tree_util.tree_map(
-                lambda x: x.astype(jnp.float64), (theta, w, obs, y)
-            )
+        critic, actor, critic_target, b = self._wide(
+            (state.critic, state.actor, state.critic_target, batch)
+        )
+
+        def leader_objective(c, theta):  # -L_q(w, θ): the live actor in the backup
+            y = self.backup(theta, critic_target, b, differentiable=True)
+            loss = critic_loss(self.q_all(c, b.obs, b.act), y)
+            return -loss, loss
+
+        def follower_loss(c, theta):  # -J(θ, w), J on Q1
+            q1 = jax.tree_util.tree_map(lambda x: x[0], c)
+            return -jnp.mean(self.q(q1, b.obs, self.pi(theta, b.obs)))
+
+        direction, info = total_derivative_and_info(
+            leader_objective,
+            follower_loss,
+            critic,
+            actor,
+            solver=cfg.solver,
+            block_size=cfg.block_size,
+            cg_iters=cfg.cg_iters,
+            damping=self.damping(state.grad_steps),
+            has_aux=True,
+        )
+        direction, plain, residual, loss = self._narrow(
+            (direction, info.grad_leader_j, info.cg_residual, info.aux)
+        )
+        d, g = flat_vector(direction), flat_vector(plain)
+        d_norm, g_norm = norm(d), norm(g)
+        leader = dict(
+            d_norm=d_norm,
+            dpg_norm=g_norm,
+            cos_d_dpg=cosine(d, g, d_norm, g_norm),
+            cg_residual=residual.astype(jnp.float32),
+        )
+        return loss, jax.tree_util.tree_map(jnp.negative, direction), leader
+
+    def direction(self, theta: PyTree, w: PyTree, obs: jax.Array, y: jax.Array, damping=None):
+        """The actor's direction against the seed paper's follower and its
+        :class:`DirectionInfo` for critic ``w``, computed in ``direction_dtype`` and returned in
+        float32 (the parameters' dtype)."""
+        cfg = self.cfg
+        theta, w, obs, y = self._wide((theta, w, obs, y))
         direction, info = actor_direction_and_info(
             self.q,
             self.pi,
@@ -173,38 +249,84 @@ class Learner:
             solver=cfg.solver,
             block_size=cfg.block_size,
             cg_iters=cfg.cg_iters,
-            damping=cfg.damping,
+            damping=cfg.damping if damping is None else damping,
             estimator=cfg.estimator,
             sign=cfg.sign,
             q_taps=critic_taps,
             piecewise_linear_critic=Critic.piecewise_linear,
             loss_hessian=critic_loss_hessian if Critic.piecewise_linear else None,
         )
-        if wide:
-            direction, info = jax.tree_util.tree_map(
-                lambda x: x.astype(jnp.float32), (direction, info)
-            )
-        return direction, info
+        return self._narrow((direction, info))
 
-    def _actor_step(self, state: TrainState, obs: jax.Array, y: jax.Array):
+    def td_direction(self, theta, w, critic_target, batch: Batch, damping=None):
+        """The actor's direction against the TD follower: Q1 minimising its TD loss
+        ``mean_i (Q1_w(s_i, a_i) - y_i(θ))²`` with the live actor in the backup ``y_i(θ)``.
+        Returns ``(D, ∇θJ, CG residual, Q1(s, π(s)), mean r²)`` in float32."""
         cfg = self.cfg
-        w = jax.tree_util.tree_map(lambda x: x[0], state.critic)  # Q1 is the follower
-        direction, info = self.direction(state.actor, w, obs, y)
+        theta, w, critic_target, b = self._wide((theta, w, critic_target, batch))
+
+        def objective(th, w_):
+            q = self.q(w_, b.obs, self.pi(th, b.obs))
+            return jnp.mean(q), q
+
+        def residual(th, w_):
+            return self.q(w_, b.obs, b.act) - self.backup(th, critic_target, b, True)
+
+        def loss_hessian(th, w_):
+            return critic_loss_hessian(w_, b.obs, b.act, self.backup(th, critic_target, b, True))
+
+        direction, info = stackelberg_direction_and_info(
+            objective,
+            residual,
+            theta,
+            w,
+            curvature=cfg.curvature,
+            solver=cfg.solver,
+            block_size=cfg.block_size,
+            cg_iters=cfg.cg_iters,
+            damping=cfg.damping if damping is None else damping,
+            has_aux=True,
+            residual_factors=lambda w_: critic_taps(w_, b.obs, b.act).factors,
+            loss_hessian=loss_hessian if Critic.piecewise_linear else None,
+            piecewise_linear=Critic.piecewise_linear,
+        )
+        r = residual(theta, w)
+        return self._narrow(
+            (direction, info.grad_leader_j, info.cg_residual, info.aux, jnp.mean(r * r))
+        )
+
+    def _actor_step(self, state: TrainState, batch: Batch, y: jax.Array, critic: PyTree):
+        """The actor's update against ``critic`` (the critic after this gradient step's update,
+        or before it with ``simultaneous``); ``y`` is the critic step's backup."""
+        cfg = self.cfg
+        w = jax.tree_util.tree_map(lambda x: x[0], critic)  # Q1 is the follower
+        obs = batch.obs
+        damping = self.damping(state.grad_steps)
+        if cfg.follower == "td" and cfg.is_stackelberg:
+            direction, grad_theta_j, cg_residual, q_pi, residual = self.td_direction(
+                state.actor, w, state.critic_target, batch, damping
+            )
+        else:
+            actor_cfg_none = cfg.follower == "actor"  # the critic leads: the actor takes DPG
+            if actor_cfg_none:
+                direction, info = self._dpg(state.actor, w, obs, y)
+            else:
+                direction, info = self.direction(state.actor, w, obs, y, damping)
+            grad_theta_j, cg_residual, q_pi = info.grad_theta_j, info.cg_residual, info.q
+            residual = jnp.mean((q_pi - y) ** 2)
         neg = jax.tree_util.tree_map(jnp.negative, direction)
         updates, actor_opt = self.actor_tx.update(neg, state.actor_opt, state.actor)
         actor = optax.apply_updates(state.actor, updates)
 
-        q_pi = info.q
-        d = jnp.concatenate([x.ravel() for x in jax.tree_util.tree_leaves(direction)])
-        g = jnp.concatenate([x.ravel() for x in jax.tree_util.tree_leaves(info.grad_theta_j)])
+        d, g = flat_vector(direction), flat_vector(grad_theta_j)
         d_norm, g_norm = norm(d), norm(g)
         metrics = dict(
             actor_objective=jnp.mean(q_pi),
             d_norm=d_norm,
             dpg_norm=g_norm,
             cos_d_dpg=cosine(d, g, d_norm, g_norm),
-            critic_residual=jnp.mean((q_pi - y) ** 2),
-            cg_residual=info.cg_residual.astype(jnp.float32),
+            critic_residual=residual,
+            cg_residual=cg_residual.astype(jnp.float32),
             action_saturation=self.saturation(state.actor, obs),
         )
         tau = cfg.tau
@@ -216,10 +338,21 @@ class Learner:
         )
         return state, metrics
 
+    def _dpg(self, theta, w, obs, y):
+        """The plain DPG gradient through :meth:`direction`'s machinery (``curvature="none"``)."""
+        return self._narrow(
+            actor_direction_and_info(
+                self.q, self.pi, *self._wide((theta, w, obs, y)), curvature="none"
+            )
+        )
+
     def _grad_step(self, state: TrainState, batches: Batch):
         """``critic_updates`` critic steps (one batch each), then maybe the actor step."""
-        state, (losses, ys) = jax.lax.scan(self._critic_step, state, batches)
-        obs, y = batches.obs[-1], ys[-1]
+        before = state.critic
+        state, (losses, ys, leader) = jax.lax.scan(self._critic_step, state, batches)
+        batch = jax.tree_util.tree_map(lambda x: x[-1], batches)
+        y = ys[-1]
+        critic_seen = before if self.cfg.simultaneous else state.critic
         grad_steps = state.grad_steps + 1
         state = state._replace(grad_steps=grad_steps)
         blank = dict(
@@ -236,14 +369,16 @@ class Learner:
             return s, blank
 
         if self.cfg.policy_delay == 1:
-            state, metrics = self._actor_step(state, obs, y)
+            state, metrics = self._actor_step(state, batch, y, critic_seen)
             updated = jnp.float32(1)
         else:
             do_actor = grad_steps % self.cfg.policy_delay == 0
             state, metrics = jax.lax.cond(
-                do_actor, lambda s: self._actor_step(s, obs, y), skip, state
+                do_actor, lambda s: self._actor_step(s, batch, y, critic_seen), skip, state
             )
             updated = do_actor.astype(jnp.float32)
+        # The critic leads: the diagnostics are its direction's (last critic update's).
+        metrics.update({k: v[-1] for k, v in leader.items()})
         metrics = {k: v.astype(jnp.float32) for k, v in metrics.items()}
         return state, dict(critic_loss=jnp.mean(losses), actor_updated=updated, **metrics)
 
@@ -256,6 +391,10 @@ class Learner:
         leaves = jax.tree_util.tree_leaves((state.actor, state.critic))
         metrics["params_finite"] = jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
         return state, metrics
+
+
+def flat_vector(tree) -> jax.Array:
+    return jnp.concatenate([x.ravel() for x in jax.tree_util.tree_leaves(tree)])
 
 
 def norm(v):

@@ -18,8 +18,11 @@ def td_backup(
     noise_clip: float,
     low: jax.Array,
     high: jax.Array,
+    differentiable: bool = False,
 ) -> jax.Array:
-    """``y = r + γ (1 - terminated) min_k Q̄_k(s', ã)``, held fixed (stop-gradient).
+    """``y = r + γ (1 - terminated) min_k Q̄_k(s', ã)``, held fixed (stop-gradient) unless
+    ``differentiable``: the TD follower differentiates it in the actor that ``target_pi``
+    closes over (the live actor in the backup).
 
     ``ã = π̄(s')`` for DDPG; with ``target_noise > 0`` (TD3) ``ã = clip(π̄(s') + ε, low, high)``,
     ``ε = clip(target_noise · z, ±noise_clip)`` in units of the action half-range, where ``z =
@@ -39,7 +42,8 @@ def td_backup(
         eps = jnp.clip(eps, -noise_clip, noise_clip) * half
         next_act = jnp.clip(next_act + eps, low, high)
     q_next = jnp.min(target_q_all(batch.next_obs, next_act), axis=0)
-    return jax.lax.stop_gradient(batch.rew + gamma * (1.0 - batch.term) * q_next)
+    y = batch.rew + gamma * (1.0 - batch.term) * q_next
+    return y if differentiable else jax.lax.stop_gradient(y)
 
 
 def critic_loss(q_values: jax.Array, targets: jax.Array) -> jax.Array:

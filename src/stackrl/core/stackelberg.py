@@ -110,7 +110,9 @@ def validate_direction_options(
         raise ValueError(f"block_size={block_size!r} is not allowed; it must be an integer >= 1")
     if isinstance(cg_iters, bool) or not isinstance(cg_iters, int) or cg_iters < 1:
         raise ValueError(f"cg_iters={cg_iters!r} is not allowed; it must be an integer >= 1")
-    if not isinstance(damping, int | float) or not math.isfinite(damping) or damping < 0:
+    if isinstance(damping, jax.Array):  # a schedule's traced value: checked where it is made
+        pass
+    elif not isinstance(damping, int | float) or not math.isfinite(damping) or damping < 0:
         raise ValueError(f"damping={damping!r} is not allowed; it must be a finite number >= 0")
     if not isinstance(sign, int | float) or not math.isfinite(sign):
         raise ValueError(f"sign={sign!r} is not allowed; it must be a finite number (-1 or +1)")

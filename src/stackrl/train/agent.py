@@ -184,11 +184,15 @@ class Agent:
         self.state = self.learner.init(jax.random.PRNGKey(cfg.seed))
         n_w = sum(int(x.size) for x in jax.tree_util.tree_leaves(self.state.critic))
         n_w //= self.learner.n_critics
+        follower = "critic"
+        if cfg.follower == "actor":  # the critic leads: the Hessian is the actor's
+            n_w = sum(int(x.size) for x in jax.tree_util.tree_leaves(self.state.actor))
+            follower = "actor"
         if forms_dense_hessian(cfg) and n_w > DENSE_HESSIAN_LIMIT:
             nbytes = np.dtype(cfg.direction_dtype).itemsize
             raise ConfigError(
                 f"--curvature=hessian --solver={cfg.solver} forms the dense Hessian of the "
-                f"critic's {n_w} parameters ({nbytes * n_w**2 / 1e9:.1f} GB); allowed up to "
+                f"{follower}'s {n_w} parameters ({nbytes * n_w**2 / 1e9:.1f} GB); allowed up to "
                 f"{DENSE_HESSIAN_LIMIT} parameters: use --solver=cg, or --solver=block (the "
                 "block diagonal: SDDPG-BD, another method), or smaller --critic-hidden"
             )

@@ -1,0 +1,251 @@
+"""The learner's TD-follower and critic-leader updates against dense references built from the
+learner's own networks and backup (TD3: twin target critics, clipped smoothing noise)."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from stackrl.algos.config import ConfigError, resolve
+from stackrl.algos.learner import Batch, Learner
+from stackrl.core.losses import critic_loss
+from tests.core.reference import reference_leader_direction
+
+OBS, ACT, B = 3, 2, 24
+SMALL = dict(actor_hidden=(6,), critic_hidden=(6,))  # |w| = 43 > B; B > |w| below
+
+
+def learner(algo, dtype="float64", **overrides):
+    cfg = resolve(algo, "paper", direction_dtype=dtype, **{**SMALL, **overrides})
+    return Learner(cfg, OBS, -np.ones(ACT), 2 * np.ones(ACT))
+
+
+def batch(seed=0, size=B, grad_steps=None):
+    rng = np.random.default_rng(seed)
+    lead = (size,) if grad_steps is None else (grad_steps, 1, size)
+    arrays = (
+        rng.normal(size=(*lead, OBS)),
+        rng.uniform(-1, 2, (*lead, ACT)),
+        rng.normal(size=lead),
+        rng.normal(size=(*lead, OBS)),
+        (rng.uniform(size=lead) < 0.2).astype(float),
+        rng.normal(size=(*lead, ACT)),
+    )
+    return Batch(*(jnp.asarray(x, jnp.float32) for x in arrays))
+
+
+def flat(tree):
+    return np.concatenate(
+        [np.asarray(x, np.float64).ravel() for x in jax.tree_util.tree_leaves(tree)]
+    )
+
+
+def rel_err(a, b):
+    return np.linalg.norm(flat(a) - flat(b)) / np.linalg.norm(flat(b))
+
+
+def trained_state(lrn, seed=1):
+    """A state whose target networks differ from the live ones (a few random steps)."""
+    state = lrn.init(jax.random.PRNGKey(seed))
+    noise = jax.tree_util.tree_map(
+        lambda x: 0.3 * jax.random.normal(jax.random.PRNGKey(seed + 7), x.shape), state
+    )
+    return state._replace(
+        actor=jax.tree_util.tree_map(jnp.add, state.actor, noise.actor),
+        critic=jax.tree_util.tree_map(jnp.add, state.critic, noise.critic),
+    )
+
+
+def as64(tree):
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), tree)
+
+
+MODES = [
+    dict(curvature="gauss-newton", solver="exact"),
+    dict(curvature="gauss-newton", solver="block", block_size=1),
+    dict(curvature="gauss-newton", solver="block", block_size=4),
+    dict(curvature="gauss-newton", solver="cg", cg_iters=6),
+    dict(curvature="hessian", solver="exact"),
+    dict(curvature="hessian", solver="block", block_size=3),
+    dict(curvature="hessian", solver="cg", cg_iters=6),
+]
+
+
+@pytest.mark.parametrize("base", ["sddpg-td", "std3-td"])
+@pytest.mark.parametrize("size", [B, 60])
+@pytest.mark.parametrize("mode", MODES, ids=lambda m: "-".join(map(str, m.values())))
+def test_td_direction_is_the_dense_reference_of_the_learners_own_backup(base, size, mode):
+    # The factored path (Rw from the critic's per-layer factors at the buffer's actions, the
+    # closed-form ReLU Hessian, Gauss-Newton blocks for the Hessian's) against jax.hessian /
+    # jax.jacobian of the flattened problem, in float64, for B < |w| and B > |w|.
+    lrn = learner(base, damping=1e-3, **mode)
+    state, b = trained_state(lrn), batch(size=size)
+    w = jax.tree_util.tree_map(lambda x: x[0], state.critic)
+    with jax.enable_x64(True):
+        got, grad_j, *_ = jax.jit(lrn.td_direction)(state.actor, w, state.critic_target, b)
+        actor, w64, target, b64 = as64((state.actor, w, state.critic_target, b))
+
+        def objective(theta, w_):
+            return jnp.mean(lrn.q(w_, b64.obs, lrn.pi(theta, b64.obs)))
+
+        def residual(theta, w_):
+            y = lrn.backup(theta, target, b64, differentiable=True)
+            return lrn.q(w_, b64.obs, b64.act) - y
+
+        want = reference_leader_direction(objective, residual, actor, w64, damping=1e-3, **mode)
+        dpg = jax.grad(objective)(actor, w64)
+    assert rel_err(got, want) < 1e-6
+    assert rel_err(grad_j, dpg) < 1e-6
+    assert rel_err(got, dpg) > 1e-3  # the correction is there
+
+
+def test_td3_follower_holds_the_smoothing_noise_and_takes_the_clipped_minimum():
+    # The backup through the live actor: min of the two target critics at the clipped,
+    # smoothed next action, with the batch's noise; differentiable in θ only when asked.
+    lrn = learner("std3-td", dtype="float32")
+    state, b = trained_state(lrn), batch()
+    cfg = lrn.cfg
+    a = lrn.pi(state.actor, b.next_obs)
+    half = (lrn.high - lrn.low) / 2
+    eps = jnp.clip(b.noise * cfg.target_noise, -cfg.noise_clip, cfg.noise_clip) * half
+    a = jnp.clip(a + eps, lrn.low, lrn.high)
+    q = jnp.min(lrn.q_all(state.critic_target, b.next_obs, a), axis=0)
+    want = b.rew + cfg.gamma * (1 - b.term) * q
+    got = lrn.backup(state.actor, state.critic_target, b)
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-6, atol=1e-6)
+    grad = jax.grad(lambda t: jnp.sum(lrn.backup(t, state.critic_target, b, True)))(state.actor)
+    assert np.linalg.norm(flat(grad)) > 0
+    stopped = jax.grad(lambda t: jnp.sum(lrn.backup(t, state.critic_target, b)))(state.actor)
+    assert np.linalg.norm(flat(stopped)) == 0
+
+
+@pytest.mark.parametrize("backup_actor", ["target", "live"])
+def test_the_critic_step_uses_the_configured_backup_actor(backup_actor):
+    lrn = learner("td3", dtype="float32", backup_actor=backup_actor)
+    state, b = trained_state(lrn), batch()
+    _, (_, y, _) = lrn._critic_step(state, b)
+    live = lrn.backup(state.actor, state.critic_target, b)
+    target = lrn.backup(state.actor_target, state.critic_target, b)
+    assert np.max(np.abs(np.asarray(live - target))) > 1e-3
+    np.testing.assert_array_equal(
+        np.asarray(y), np.asarray(live if backup_actor == "live" else target)
+    )
+
+
+@pytest.mark.parametrize("solver", ["exact", "cg"])
+def test_critic_leader_gradient_is_the_dense_reference(solver):
+    # The critic's step with the actor as best-responding follower: its descent gradient is
+    # -D = ∇wL_q - (∂²L_π/∂w∂θ)(∂²L_π/∂θ² + λI)^-1 ∇θL_q, L_π = -J (Zheng et al.'s qleader).
+    lrn = learner("stddpg-zheng-critic-leads", solver=solver, cg_iters=8, damping=1e-2)
+    state, b = trained_state(lrn), batch()
+    with jax.enable_x64(True):
+        loss, grad, info = jax.jit(lrn._critic_leader_gradient)(state, b)
+        critic, actor, target, b64 = as64((state.critic, state.actor, state.critic_target, b))
+
+        def leader_objective(c, theta):
+            y = lrn.backup(theta, target, b64, differentiable=True)
+            return -critic_loss(lrn.q_all(c, b64.obs, b64.act), y)
+
+        def follower_loss(c, theta):
+            q1 = jax.tree_util.tree_map(lambda x: x[0], c)
+            return -jnp.mean(lrn.q(q1, b64.obs, lrn.pi(theta, b64.obs)))
+
+        want = reference_leader_direction(
+            leader_objective,
+            None,
+            critic,
+            actor,
+            curvature="hessian",
+            solver=solver,
+            cg_iters=8,
+            damping=1e-2,
+            loss_fn=follower_loss,
+        )
+        plain = jax.grad(leader_objective)(critic, actor)
+    assert rel_err(jax.tree_util.tree_map(jnp.negative, grad), want) < 1e-6
+    assert rel_err(want, plain) > 1e-3
+    assert float(loss) == pytest.approx(-float(leader_objective(critic, actor)), rel=1e-6)
+    assert np.isfinite(float(info["cg_residual"])) == (solver == "cg")
+
+
+def test_simultaneous_takes_the_actor_direction_at_the_critic_before_its_step():
+    # The second gradient step (Adam's first is about lr * sign(D), blind to the difference):
+    # the actor's new parameters equal Adam's step on -D computed at the pre-update critic
+    # (simultaneous) or at the updated one (not); the two directions differ.
+    for simultaneous in (True, False):
+        lrn = learner("sddpg-td", dtype="float32", simultaneous=simultaneous)
+        step = jax.jit(lrn._burst)
+        state, _ = step(trained_state(lrn), batch(seed=3, grad_steps=1))
+        bs = batch(grad_steps=1)
+        new, _ = step(jax.tree_util.tree_map(jnp.copy, state), bs)
+        b = jax.tree_util.tree_map(lambda x: x[0, 0], bs)
+        after, _ = lrn._critic_step(state, b)
+        directions = {
+            seen: lrn.td_direction(
+                state.actor, jax.tree_util.tree_map(lambda x: x[0], c), state.critic_target, b
+            )[0]
+            for seen, c in [("before", state.critic), ("after", after.critic)]
+        }
+        assert rel_err(directions["before"], directions["after"]) > 1e-3
+        d = directions["before" if simultaneous else "after"]
+        updates, _ = lrn.actor_tx.update(
+            jax.tree_util.tree_map(jnp.negative, d), state.actor_opt, state.actor
+        )
+        want = jax.tree_util.tree_map(jnp.add, state.actor, updates)
+        np.testing.assert_allclose(flat(new.actor), flat(want), rtol=0, atol=1e-6)
+        other = directions["after" if simultaneous else "before"]
+        updates, _ = lrn.actor_tx.update(
+            jax.tree_util.tree_map(jnp.negative, other), state.actor_opt, state.actor
+        )
+        wrong = jax.tree_util.tree_map(jnp.add, state.actor, updates)
+        assert np.max(np.abs(flat(new.actor) - flat(wrong))) > 1e-5
+
+
+def test_damping_schedule_decays_with_gradient_steps_and_is_used():
+    lrn = learner("sddpg-td", dtype="float32", damping=1e-2, damping_decay=100.0)
+    assert float(lrn.damping(jnp.int32(0))) == pytest.approx(1e-2)
+    assert float(lrn.damping(jnp.int32(100))) == pytest.approx(1e-2 * np.exp(-1), rel=1e-6)
+    assert learner("sddpg-td", dtype="float32", damping=1e-2).damping(jnp.int32(100)) == 1e-2
+    # The actor step at gradient step 300 uses damping 1e-2 * e^-3, not 1e-2.
+    state, b = trained_state(lrn), batch()
+    state = state._replace(grad_steps=jnp.int32(300))
+    w = jax.tree_util.tree_map(lambda x: x[0], state.critic)
+    stepped, metrics = lrn._actor_step(state, b, jnp.zeros(B), state.critic)
+    decayed = lrn.td_direction(state.actor, w, state.critic_target, b, 1e-2 * np.exp(-3.0))[0]
+    fixed = lrn.td_direction(state.actor, w, state.critic_target, b, 1e-2)[0]
+    assert float(metrics["d_norm"]) == pytest.approx(np.linalg.norm(flat(decayed)), rel=1e-5)
+    assert abs(np.linalg.norm(flat(fixed)) - np.linalg.norm(flat(decayed))) > 1e-4
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (dict(algo="sddpg-td", backup_actor="target"), "K1 is 0"),
+        (dict(algo="stddpg-zheng-critic-leads", backup_actor="target"), "K1 is 0"),
+        (dict(algo="stddpg-zheng-critic-leads", curvature="gauss-newton"), "not a sum of squares"),
+        (dict(algo="std3-td", estimator="batch-mean"), "per-sample"),
+        (dict(algo="std3-td", sign=1.0), "per-sample"),
+        (dict(algo="stddpg-zheng-actor-leads", critic_updates=10), "--simultaneous"),
+        (dict(algo="td3", backup_actor="online"), "--backup-actor='online'"),
+        (dict(algo="td3", follower="critic"), "--follower='critic'"),
+        (dict(algo="td3", damping_decay=-1.0), "--damping-decay"),
+    ],
+)
+def test_bad_combinations_are_refused_with_a_message_that_says_why(overrides, message):
+    algo = overrides.pop("algo")
+    with pytest.raises(ConfigError, match=message) as err:
+        resolve(algo, "paper", **overrides)
+    assert "\n" not in str(err.value)
+
+
+def test_a_td_follower_without_correction_is_the_live_actor_ablation():
+    # follower=td with curvature none is allowed (no correction: nothing to refuse) and is
+    # exactly the td3-live preset's update.
+    a = learner("td3-live", dtype="float32")
+    b_ = learner("td3-live", dtype="float32", follower="td")
+    state, bs = trained_state(a), batch(grad_steps=2)
+    sa, _ = jax.jit(a._burst)(state, bs)
+    sb, _ = jax.jit(b_._burst)(trained_state(b_), bs)
+    np.testing.assert_array_equal(flat(sa), flat(sb))
