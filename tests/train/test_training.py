@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import math
+import subprocess
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -308,6 +310,13 @@ def test_cli_train_writes_run_directory_and_evaluate_reads_it(tmp_path, capsys):
     config = json.loads((out / "config.json").read_text())
     assert config["config"]["algo"] == "fstd3" and config["config"]["actor_hidden"] == [16, 16]
     assert config["config"]["curvature"] == "gauss-newton" and "jax" in config["versions"]
+    # The run records the code it ran: this checkout's commit and whether it was modified.
+    head = subprocess.run(
+        ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent
+    )
+    if head.returncode == 0:
+        assert config["versions"]["commit"] == head.stdout.strip()
+        assert config["versions"]["tree"] in ("clean", "modified")
     rows = read_rows(out / "progress.csv")
     assert list(rows[0]) == PROGRESS_COLUMNS
     assert [r["step"] for r in rows] == ["500", "1000", "1500"]

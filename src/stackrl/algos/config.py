@@ -25,10 +25,12 @@ from stackrl.core.stackelberg import CURVATURES, ESTIMATORS, SOLVERS
 DENSE_HESSIAN_LIMIT = 20_000
 
 
-# Damping of the TD-follower presets' exact Gauss-Newton solve: the B x B kernel system
-# λI + (2/B) Rw Rwᵀ of a trained critic is near-singular at λ = 1e-5 in float32; chosen on
-# measured batches (docs/method.md §8).
-TD_DAMPING = 1e-3
+# Damping of the TD-follower presets' exact Gauss-Newton solve. The B x B kernel system
+# λI + (2/B) Rw Rwᵀ of a trained critic is near-singular at λ = 1e-5: on InvertedPendulum its
+# condition number is 3e8-4e9 and the float32 direction is rounding (error 1.5-1.8 relative to
+# float64); at 1e-2 the error is at most 6e-3 on InvertedPendulum and HalfCheetah (tuning seed
+# 100; benchmarks/td_damping.py, results/td-damping, docs/method.md §8).
+TD_DAMPING = 1e-2
 
 BACKUP_ACTORS = ("target", "live")
 FOLLOWERS = ("paper", "td", "actor")

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import json
 import math
 import pickle
 import platform
 import signal
+import subprocess
 import sys
 import threading
 import time
@@ -114,7 +116,31 @@ def package_versions() -> dict[str, str]:
             out[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
             pass
+    out.update(code_commit())
     return out
+
+
+@functools.cache
+def code_commit() -> dict[str, str]:
+    """The git commit of the stackrl source that runs, and whether its tree was clean
+    (``commit`` and ``tree``: "clean" or "modified"); empty where the source is not in a git
+    checkout or git is missing (an installed wheel)."""
+    src = Path(__file__).resolve().parent
+
+    def git(*args: str) -> str:
+        done = subprocess.run(
+            ["git", "-C", str(src), *args], capture_output=True, text=True, timeout=10
+        )
+        if done.returncode:
+            raise OSError(done.stderr.strip())
+        return done.stdout.strip()
+
+    try:
+        commit = git("rev-parse", "HEAD")
+        dirty = git("status", "--porcelain", "--untracked-files=no")
+    except (OSError, subprocess.SubprocessError):
+        return {}
+    return {"commit": commit, "tree": "modified" if dirty else "clean"}
 
 
 class _Mean:
