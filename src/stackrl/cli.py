@@ -144,12 +144,13 @@ def cmd_list(args: list[str]) -> int:
         prog="stackrl list",
         description="The algorithm presets (--algo) and the hyperparameter presets (--preset).",
     ).parse_args(args)
+    width = max(map(len, [*ALGOS, *HYPER_PRESETS]))
     for preset in ALGOS.values():
-        print(f"algo    {preset.name:<16} {preset.summary}")
+        print(f"algo    {preset.name:<{width}} {preset.summary}")
     for name, values in HYPER_PRESETS.items():
         hidden = "x".join(map(str, values["actor_hidden"]))
         print(
-            f"preset  {name:<16} {hidden} networks, lr {values['actor_lr']:g}, "
+            f"preset  {name:<{width}} {hidden} networks, lr {values['actor_lr']:g}, "
             f"batch {values['batch_size']}, update every {values['update_every']}"
         )
     return 0

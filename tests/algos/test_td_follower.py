@@ -73,9 +73,20 @@ MODES = [
 ]
 
 
-@pytest.mark.parametrize("base", ["sddpg-td", "std3-td"])
-@pytest.mark.parametrize("size", [B, 60])
-@pytest.mark.parametrize("mode", MODES, ids=lambda m: "-".join(map(str, m.values())))
+# TD3's backup (twin targets, smoothing, clip) in every mode at B < |w|; DDPG's at B > |w|
+# (|w| = 43) in the modes whose solve changes with it (exact: |w| x |w| instead of B x B).
+CASES = [("std3-td", B, mode) for mode in MODES] + [
+    ("sddpg-td", 60, MODES[0]),
+    ("sddpg-td", 60, MODES[2]),
+    ("sddpg-td", 60, MODES[4]),
+]
+
+
+@pytest.mark.parametrize(
+    "base, size, mode",
+    CASES,
+    ids=lambda c: "-".join(map(str, c.values())) if isinstance(c, dict) else str(c),
+)
 def test_td_direction_is_the_dense_reference_of_the_learners_own_backup(base, size, mode):
     # The factored path (Rw from the critic's per-layer factors at the buffer's actions, the
     # closed-form ReLU Hessian, Gauss-Newton blocks for the Hessian's) against jax.hessian /

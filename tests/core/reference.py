@@ -1,4 +1,4 @@
-"""Brute-force dense reference of the Stackelberg direction (DESIGN.md §2), for tests only.
+"""Brute-force dense reference of the Stackelberg direction (docs/method.md §2), for tests only.
 
 Flattens θ and w, builds K1 and K2 as explicit matrices with ``jax.jacobian`` /
 ``jax.hessian``, masks K2 to its block diagonal where asked, and solves densely (or runs

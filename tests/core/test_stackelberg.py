@@ -1,4 +1,4 @@
-"""DESIGN.md §2 properties 1-5 of the Stackelberg direction, against a dense reference."""
+"""Properties 1-5 of the Stackelberg direction (docs/method.md §3), against a dense reference."""
 
 from __future__ import annotations
 
@@ -114,8 +114,8 @@ def test_property2_block_of_whole_array_and_long_cg_equal_exact(curvature, batch
         q_flat, pi_fn, theta, w_flat, obs, y, solver="cg", cg_iters=4 * w_flat.size, **common
     )
     assert rel_err(cg, exact) < 1e-6
-    # With several arrays, blocks never cross an array boundary (DESIGN.md §2): a block size
-    # >= every array is the per-array block diagonal, which is not the exact solve.
+    # With several arrays, blocks never cross an array boundary (docs/method.md §2, choice 2):
+    # a block size >= every array is the per-array block diagonal, not the exact solve.
     big = max(x.size for x in jax.tree_util.tree_leaves(w_tree))
     per_array = actor_direction(
         q_fn, pi_fn, theta, w_tree, obs, y, solver="block", block_size=big, **common

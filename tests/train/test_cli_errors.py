@@ -32,6 +32,13 @@ FAST = ["--preset", "paper", "--no-progress", "--no-tensorboard"]
         (["--seed", str(2**64)], "--seed"),
         (["--algo", "fstd3", "--damping", "0"], "must be > 0 with --solver=block"),
         (["--algo", "sddpg", "--preset", "standard"], "dense Hessian"),
+        (["--algo", "sddpg-td", "--backup-actor", "target"], "the cross term K1 is 0"),
+        (["--algo", "std3-td", "--follower", "critic"], "choose one of paper, td, actor"),
+        (
+            ["--algo", "stddpg-zheng-critic-leads", "--solver", "exact", "--damping", "1e-3"]
+            + ["--preset", "standard"],
+            "dense Hessian of the actor's",
+        ),
     ],
 )
 def test_bad_train_input(tmp_path, capsys, args, needle):

@@ -62,7 +62,7 @@ def test_act_identical_after_save_and_load(tmp_path):
     assert loaded.cfg == agent.cfg
 
 
-@pytest.mark.parametrize("algo", ["td3", "fstd3"])
+@pytest.mark.parametrize("algo", ["td3", "fstd3", "stddpg-zheng-critic-leads"])
 def test_resume_gives_the_same_run_as_straight(tmp_path, algo):
     straight = fast_agent(algo, seed=2, steps=4000, eval_every=1000)
     straight.attach(tmp_path / "straight")
@@ -264,7 +264,8 @@ def test_every_preset_trains_2k_steps_without_nan(tmp_path, algo):
         assert float(last["cos_d_dpg"]) == pytest.approx(1.0, abs=1e-5)
         assert float(last["d_norm"]) == pytest.approx(float(last["dpg_norm"]), rel=1e-5)
     elif cfg.estimator == "batch-mean":
-        # The listing rescales the DPG gradient (DESIGN.md §2 property 4), on real batches too.
+        # The listing rescales the DPG gradient (docs/method.md §3, property 4), on real
+        # batches too.
         assert float(last["cos_d_dpg"]) == pytest.approx(1.0, abs=1e-5)
         assert float(last["d_norm"]) > 2 * float(last["dpg_norm"])
     else:

@@ -1,4 +1,4 @@
-"""Typed configuration, algorithm presets and hyper-parameter presets (DESIGN.md §3).
+"""Typed configuration, algorithm presets and hyper-parameter presets (docs/method.md, docs/cli.md).
 
 A run's configuration is resolved in layers: field defaults, then the hyper-parameter
 preset (``paper`` or ``standard``), then the algorithm preset (which only sets the fields

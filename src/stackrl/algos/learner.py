@@ -1,8 +1,11 @@
 """One jitted update burst for every algorithm: critic, actor (Stackelberg or not), targets.
 
-DDPG is TD3 with its tricks switched off (one critic, no smoothing, no delay); every
-Stackelberg preset only changes the options passed to
-:func:`stackrl.core.stackelberg.actor_direction_and_info`.
+DDPG is TD3 with its tricks switched off (one critic, no smoothing, no delay). Every
+Stackelberg preset only changes configuration: the seed paper's follower goes through
+:func:`stackrl.core.stackelberg.actor_direction_and_info`, the TD follower (the critic's own
+TD loss, the live actor in the backup) through
+:func:`stackrl.core.stackelberg.stackelberg_direction_and_info`, and the critic as leader
+through :func:`stackrl.core.stackelberg.total_derivative_and_info`.
 """
 
 from __future__ import annotations
@@ -307,8 +310,7 @@ class Learner:
                 state.actor, w, state.critic_target, batch, damping
             )
         else:
-            actor_cfg_none = cfg.follower == "actor"  # the critic leads: the actor takes DPG
-            if actor_cfg_none:
+            if cfg.follower == "actor":  # the critic leads: the actor takes the DPG step
                 direction, info = self._dpg(state.actor, w, obs, y)
             else:
                 direction, info = self.direction(state.actor, w, obs, y, damping)

@@ -1,4 +1,4 @@
-"""Critic backups and losses (DESIGN.md §2)."""
+"""Critic backups and losses (docs/method.md §1, §8)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The Stackelberg actor direction (paper Eq. 2 / Eq. 7; DESIGN.md §2).
+"""The Stackelberg actor direction (paper Eq. 2 / Eq. 7; docs/method.md §1-3, §8).
 
     D = ∇θJ + sign · K1 (K2 + damping·I)^-1 ∇wJ
 

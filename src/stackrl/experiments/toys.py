@@ -40,7 +40,7 @@ Closed forms (``λ`` = damping; checked in ``tests/experiments/test_toys.py``; T
 * fsddpg, TT: toy 1 ``2wθ - 4(w+1)θ⁵/(2θ⁴+λ)``; toy 2 ``w - 2(w+2θ)θ²/(2θ²+λ)``.
 * critic: toy 1 ``∂L/∂w = 2(wθ²+θ²)θ²``; toy 2 ``∂L/∂w = 2(wθ+θ²)θ``.
 
-Gauss-Newton with a batch of one is DESIGN.md §2 property 3:
+Gauss-Newton with a batch of one is property 3 of docs/method.md §3:
 ``|w| ≥ B``, so the correction cancels ``∂J/∂θ`` up to the factor ``λ/(K2+λ)``.
 
 Everything here runs in float64 (``jax.enable_x64``). Theorem 1's constants (Sec. 5, App. D)
