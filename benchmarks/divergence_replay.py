@@ -126,7 +126,7 @@ def hessian_pieces(agent: Agent, state, batch) -> dict:
     float64 = cfg.direction_dtype == "float64"
     dtype = jnp.float64 if float64 else jnp.float32
     with wide(cfg):
-        state, (_, ys) = jax.lax.scan(learner._critic_step, state, batch)
+        state, (_, ys, _) = jax.lax.scan(learner._critic_step, state, batch)
         obs, y = batch.obs[-1], ys[-1]
         theta = state.actor
         w = jax.tree_util.tree_map(lambda x: x[0], state.critic)  # Q1, as _actor_step

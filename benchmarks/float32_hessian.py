@@ -101,7 +101,7 @@ def main() -> None:
                 batch = batch._replace(
                     obs=agent.obs_norm(batch.obs), next_obs=agent.obs_norm(batch.next_obs)
                 )
-            state, (_, y) = critic_step(agent.state, jax.device_put(batch))
+            state, (_, y, _) = critic_step(agent.state, jax.device_put(batch))
             theta = state.actor
             w = jax.tree_util.tree_map(lambda x: x[0], state.critic)
             obs = jnp.asarray(batch.obs)

@@ -149,7 +149,9 @@ def test_the_critic_step_uses_the_configured_backup_actor(backup_actor):
 def test_critic_leader_gradient_is_the_dense_reference(solver):
     # The critic's step with the actor as best-responding follower: its descent gradient is
     # -D = ∇wL_q - (∂²L_π/∂w∂θ)(∂²L_π/∂θ² + λI)^-1 ∇θL_q, L_π = -J (Zheng et al.'s qleader).
-    lrn = learner("stddpg-zheng-critic-leads", solver=solver, cg_iters=8, damping=1e-2)
+    lrn = learner(
+        "stddpg-zheng-critic-leads", solver=solver, cg_iters=8, damping=1e-2, damping_decay=0.0
+    )
     state, b = trained_state(lrn), batch()
     with jax.enable_x64(True):
         loss, grad, info = jax.jit(lrn._critic_leader_gradient)(state, b)
@@ -192,9 +194,10 @@ def test_simultaneous_takes_the_actor_direction_at_the_critic_before_its_step():
         bs = batch(grad_steps=1)
         new, _ = step(jax.tree_util.tree_map(jnp.copy, state), bs)
         b = jax.tree_util.tree_map(lambda x: x[0, 0], bs)
-        after, _ = lrn._critic_step(state, b)
+        after, _ = jax.jit(lrn._critic_step)(state, b)
+        td_direction = jax.jit(lrn.td_direction)
         directions = {
-            seen: lrn.td_direction(
+            seen: td_direction(
                 state.actor, jax.tree_util.tree_map(lambda x: x[0], c), state.critic_target, b
             )[0]
             for seen, c in [("before", state.critic), ("after", after.critic)]
@@ -214,27 +217,73 @@ def test_simultaneous_takes_the_actor_direction_at_the_critic_before_its_step():
         assert np.max(np.abs(flat(new.actor) - flat(wrong))) > 1e-5
 
 
-def test_damping_schedule_decays_with_gradient_steps_and_is_used():
-    lrn = learner("sddpg-td", dtype="float32", damping=1e-2, damping_decay=100.0)
-    assert float(lrn.damping(jnp.int32(0))) == pytest.approx(1e-2)
-    assert float(lrn.damping(jnp.int32(100))) == pytest.approx(1e-2 * np.exp(-1), rel=1e-6)
+def test_damping_schedule_decays_with_gradient_steps_and_both_players_see_the_same_step():
+    kw = dict(dtype="float32", solver="cg", cg_iters=5, damping=1e-1, damping_decay=100.0)
+    lrn = learner("sddpg-td", **kw)
+    assert float(lrn.damping(jnp.int32(0))) == pytest.approx(1e-1)
+    assert float(lrn.damping(jnp.int32(100))) == pytest.approx(1e-1 * np.exp(-1), rel=1e-6)
     assert learner("sddpg-td", dtype="float32", damping=1e-2).damping(jnp.int32(100)) == 1e-2
-    # The actor step at gradient step 300 uses damping 1e-2 * e^-3, not 1e-2.
+    fixed_kw = dict(dtype="float32", solver="cg", cg_iters=5)
+
+    def closest(distance):
+        """The step g in 298..300 whose damping 0.1 exp(-g/100) is nearest by ``distance``."""
+        errs = {g: distance(0.1 * np.exp(-g / 100)) for g in (298, 299, 300)}
+        assert distance(0.1) > 100 * errs[299]  # the schedule is used
+        return min(errs, key=errs.get)
+
+    # The actor's step of gradient step 300 (grad_steps already counts it) is damped as after
+    # 299 steps ...
     state, b = trained_state(lrn), batch()
-    state = state._replace(grad_steps=jnp.int32(300))
     w = jax.tree_util.tree_map(lambda x: x[0], state.critic)
-    stepped, metrics = lrn._actor_step(state, b, jnp.zeros(B), state.critic)
-    decayed = lrn.td_direction(state.actor, w, state.critic_target, b, 1e-2 * np.exp(-3.0))[0]
-    fixed = lrn.td_direction(state.actor, w, state.critic_target, b, 1e-2)[0]
-    assert float(metrics["d_norm"]) == pytest.approx(np.linalg.norm(flat(decayed)), rel=1e-5)
-    assert abs(np.linalg.norm(flat(fixed)) - np.linalg.norm(flat(decayed))) > 1e-4
+    _, metrics = jax.jit(lrn._actor_step)(
+        state._replace(grad_steps=jnp.int32(300)), b, jnp.zeros(B), state.critic
+    )
+    td = jax.jit(lrn.td_direction)
+
+    def actor_distance(lam):
+        d = np.linalg.norm(flat(td(state.actor, w, state.critic_target, b, lam)[0]))
+        return abs(d - float(metrics["d_norm"])) / d
+
+    assert closest(actor_distance) == 299
+    # ... and so is the critic leader's step inside the same gradient step (grad_steps = 299
+    # there, before the count is raised).
+    leader = learner("stddpg-zheng-critic-leads", **kw)
+    state = trained_state(leader)._replace(grad_steps=jnp.int32(299))
+    _, grad, _ = jax.jit(leader._critic_leader_gradient)(state, b)
+
+    def leader_distance(lam):
+        fixed = learner("stddpg-zheng-critic-leads", damping=float(lam), **fixed_kw)
+        return rel_err(grad, jax.jit(fixed._critic_leader_gradient)(state, b)[1])
+
+    assert closest(leader_distance) == 299
+
+
+def test_the_critic_leader_actor_takes_the_plain_dpg_step_at_the_pre_update_critic():
+    lrn = learner("stddpg-zheng-critic-leads", dtype="float32", damping=1e-2)
+    step = jax.jit(lrn._burst)
+    state, _ = step(trained_state(lrn), batch(seed=3, grad_steps=1))
+    bs = batch(grad_steps=1)
+    new, _ = step(jax.tree_util.tree_map(jnp.copy, state), bs)
+    b = jax.tree_util.tree_map(lambda x: x[0, 0], bs)
+    w = jax.tree_util.tree_map(lambda x: x[0], state.critic)  # simultaneous: before its step
+    dpg = jax.grad(lambda t: jnp.mean(lrn.q(w, b.obs, lrn.pi(t, b.obs))))(state.actor)
+    updates, _ = lrn.actor_tx.update(
+        jax.tree_util.tree_map(jnp.negative, dpg), state.actor_opt, state.actor
+    )
+    want = jax.tree_util.tree_map(jnp.add, state.actor, updates)
+    np.testing.assert_allclose(flat(new.actor), flat(want), rtol=0, atol=1e-6)
+    # ... while the critic's step is the corrected one: not Adam on the plain TD gradient.
+    y = lrn.backup(state.actor, state.critic_target, b)
+    plain = jax.grad(lambda c: critic_loss(lrn.q_all(c, b.obs, b.act), y))(state.critic)
+    updates, _ = lrn.critic_tx.update(plain, state.critic_opt, state.critic)
+    plain_critic = jax.tree_util.tree_map(jnp.add, state.critic, updates)
+    assert np.max(np.abs(flat(new.critic) - flat(plain_critic))) > 1e-5
 
 
 @pytest.mark.parametrize(
     "overrides, message",
     [
         (dict(algo="sddpg-td", backup_actor="target"), "K1 is 0"),
-        (dict(algo="stddpg-zheng-critic-leads", backup_actor="target"), "K1 is 0"),
         (dict(algo="stddpg-zheng-critic-leads", curvature="gauss-newton"), "not a sum of squares"),
         (dict(algo="std3-td", estimator="batch-mean"), "per-sample"),
         (dict(algo="std3-td", sign=1.0), "per-sample"),
@@ -242,6 +291,12 @@ def test_damping_schedule_decays_with_gradient_steps_and_is_used():
         (dict(algo="td3", backup_actor="online"), "--backup-actor='online'"),
         (dict(algo="td3", follower="critic"), "--follower='critic'"),
         (dict(algo="td3", damping_decay=-1.0), "--damping-decay"),
+        (dict(algo="sddpg-td", damping_decay=1e5), "needs --solver=cg"),
+        (dict(algo="td3", damping_decay=1e5), "needs --solver=cg"),
+        (
+            dict(algo="stddpg-zheng-critic-leads", backup_actor="target"),
+            "gradient in θ is 0",
+        ),
     ],
 )
 def test_bad_combinations_are_refused_with_a_message_that_says_why(overrides, message):

@@ -132,7 +132,16 @@ def dense_leader_matrices(
     """``∇xJ``, ``∇yJ``, ``K1`` (|x| x |y|), ``K2`` (|y| x |y|) as explicit float matrices.
 
     ``curvature="hessian"``: the second derivatives of ``loss_fn(x, y)``; ``"gauss-newton"``:
-    ``K1 = (2/B) Rxᵀ Ry``, ``K2 = (2/B) Ryᵀ Ry`` from the full Jacobians of ``residual_fn``."""
+    ``K1 = (2/B) Rxᵀ Ry``, ``K2 = (2/B) Ryᵀ Ry`` from the full Jacobians of ``residual_fn``.
+    Jitted (one compile instead of op-by-op dispatch; the functions are static)."""
+    _, ux = ravel_pytree(leader)
+    mats = jax.jit(_dense_leader_matrices, static_argnums=(0, 1, 4, 5))(
+        objective_fn, loss_fn, leader, follower, curvature, residual_fn
+    )
+    return [np.asarray(m) for m in mats], ux
+
+
+def _dense_leader_matrices(objective_fn, loss_fn, leader, follower, curvature, residual_fn):
     xf, ux = ravel_pytree(leader)
     yf, uy = ravel_pytree(follower)
 
@@ -156,7 +165,7 @@ def dense_leader_matrices(
         ry = jax.jacobian(res, argnums=1)(xf, yf)
         s = 2.0 / rx.shape[0]
         k1, k2 = s * rx.T @ ry, s * ry.T @ ry
-    return [np.asarray(m) for m in (gx, gy, k1, k2)], ux
+    return gx, gy, k1, k2
 
 
 def reference_leader_direction(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import itertools
 
 import jax
@@ -485,14 +486,17 @@ def test_the_learner_forms_the_hessian_only_for_exact_sddpg(algo, forms_hessian)
     # Traced, not run: the learner's actor step at HalfCheetah's sizes holds a |w| x |w| value
     # for full SDDPG (the check can fail) and none for SDDPG-BD (the shortcut is taken).
     from stackrl.algos.config import resolve
-    from stackrl.algos.learner import Learner
+    from stackrl.algos.learner import Batch, Learner
 
     with jax.enable_x64(False):
         learner = Learner(resolve(algo, "paper"), 17, -np.ones(6), np.ones(6))
         state = learner.init(jax.random.PRNGKey(0))
         n_w = n_params(state.critic) // learner.n_critics
-        obs = jnp.zeros((100, 17), jnp.float32)
-        jaxpr = jax.make_jaxpr(learner._actor_step)(state, obs, jnp.zeros(100, jnp.float32))
+        z = functools.partial(jnp.zeros, dtype=jnp.float32)
+        batch = Batch(z((100, 17)), z((100, 6)), z(100), z((100, 17)), z(100), z((100, 0)))
+        jaxpr = jax.make_jaxpr(learner._actor_step)(
+            state, batch, jnp.zeros(100, jnp.float32), state.critic
+        )
     assert ((n_w, n_w) in _shapes(jaxpr.jaxpr)) == forms_hessian
 
 

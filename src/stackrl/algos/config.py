@@ -40,10 +40,14 @@ DIRECTION_DTYPES = ("float32", "float64")
 
 
 def forms_dense_hessian(cfg: Config) -> bool:
-    """Whether the learner forms the |w| x |w| critic-loss Hessian: the exact solve only. The
-    block solve takes the Gauss-Newton blocks instead because stackrl's critic is piecewise
-    linear (``Critic.piecewise_linear``, ReLU); a smooth critic would form it there too."""
-    return cfg.curvature == "hessian" and cfg.solver == "exact"
+    """Whether the learner forms the follower's dense Hessian: the exact solve, and for the
+    actor as follower (the critic leads) also the block solve, whose blocks are cut out of the
+    dense Hessian of J in θ. For a critic follower the block solve takes the Gauss-Newton
+    blocks instead, because stackrl's critic is piecewise linear (``Critic.piecewise_linear``,
+    ReLU); a smooth critic would form it there too."""
+    if cfg.curvature != "hessian":
+        return False
+    return cfg.solver == "exact" or (cfg.follower == "actor" and cfg.solver == "block")
 
 
 class ConfigError(ValueError):
@@ -129,12 +133,14 @@ class Config:
     follower: str = "paper"
     """Stackelberg follower: `paper` (the critic regressed at the policy's actions against
     fixed targets, Eq. 7), `td` (the critic's own TD loss, the actor entering through the live
-    actor in the backup), or `actor` (the critic leads and the actor follows, maximising J)."""
+    actor in the backup), or `actor` (the critic leads and the actor follows, maximising J).
+    With --curvature none there is no correction and the follower changes nothing."""
     simultaneous: bool = False
     """Take the actor's direction at the critic before this gradient step's critic update (both
     players' gradients at the same parameters, as Zheng et al.'s code), not after it."""
     damping_decay: float = 0.0
-    """Damping schedule: damping * exp(-g / damping_decay) at gradient step g; 0 keeps it fixed."""
+    """Damping schedule: damping * exp(-g / damping_decay) after g gradient steps; 0 keeps it
+    fixed. Only with --solver cg (a decayed damping makes the exact and block solves singular)."""
 
     eval_every: int = 5_000
     """Environment steps between evaluations (a row of progress.csv each)."""
@@ -483,7 +489,7 @@ def validate(cfg: Config) -> None:
     _int(cfg, "max_rollbacks", 0)
     if cfg.curvature != "none" and cfg.solver in ("exact", "block") and cfg.damping <= 0:
         raise ConfigError(
-            f"--damping={cfg.damping!r}: must be > 0 with --solver={cfg.solver} (a critic "
+            f"--damping={cfg.damping!r}: must be > 0 with --solver={cfg.solver} (a follower "
             "parameter with zero gradient makes the undamped system singular)"
         )
     _int(cfg, "block_size", 1)
@@ -496,10 +502,14 @@ def validate(cfg: Config) -> None:
         raise ConfigError(f"--follower={cfg.follower!r}: choose one of {', '.join(FOLLOWERS)}")
     if cfg.follower != "paper" and cfg.curvature != "none":
         if cfg.backup_actor != "live":
+            vanishes = {
+                "td": "the cross term K1 is 0 and the actor's correction vanishes",
+                "actor": "the TD loss's gradient in θ is 0 and the critic's correction vanishes",
+            }[cfg.follower]
             raise ConfigError(
                 f"--follower={cfg.follower} with --backup-actor=target: the actor does not enter "
-                "the critic's TD loss, so the cross term K1 is 0 and the correction vanishes; "
-                "use --backup-actor=live (or --follower=paper, the seed paper's follower)"
+                f"the critic's TD loss, so {vanishes}; use --backup-actor=live (or "
+                "--follower=paper, the seed paper's follower)"
             )
         if cfg.estimator != "per-sample" or cfg.sign != -1.0:
             raise ConfigError(
@@ -511,6 +521,12 @@ def validate(cfg: Config) -> None:
         raise ConfigError(
             "--follower=actor --curvature=gauss-newton: the actor's loss -J is not a sum of "
             "squares, so it has no Gauss-Newton form; use --curvature=hessian"
+        )
+    if cfg.damping_decay > 0 and (cfg.curvature == "none" or cfg.solver != "cg"):
+        raise ConfigError(
+            f"--damping-decay={cfg.damping_decay:g} needs --solver=cg and a Stackelberg "
+            f"--curvature (got --curvature={cfg.curvature} --solver={cfg.solver}): the decayed "
+            "damping tends to 0, which makes the exact and block solves singular"
         )
     if cfg.simultaneous and cfg.critic_updates != 1:
         raise ConfigError(

@@ -156,7 +156,9 @@ class Learner:
         return state.actor if self.cfg.backup_actor == "live" else state.actor_target
 
     def damping(self, grad_steps: jax.Array):
-        """``damping``, or its schedule ``damping * exp(-g / damping_decay)`` at step ``g``."""
+        """``damping``, or its schedule ``damping * exp(-g / damping_decay)`` after ``g``
+        gradient steps (``g = 0`` at the first; the critic leader's and the actor's corrections
+        of one gradient step see the same ``g``)."""
         cfg = self.cfg
         if cfg.damping_decay == 0:
             return cfg.damping
@@ -225,20 +227,15 @@ class Learner:
         direction, plain, residual, loss = self._narrow(
             (direction, info.grad_leader_j, info.cg_residual, info.aux)
         )
-        d, g = flat_vector(direction), flat_vector(plain)
-        d_norm, g_norm = norm(d), norm(g)
-        leader = dict(
-            d_norm=d_norm,
-            dpg_norm=g_norm,
-            cos_d_dpg=cosine(d, g, d_norm, g_norm),
-            cg_residual=residual.astype(jnp.float32),
-        )
+        leader = dict(direction_metrics(direction, plain), cg_residual=residual.astype(jnp.float32))
         return loss, jax.tree_util.tree_map(jnp.negative, direction), leader
 
-    def direction(self, theta: PyTree, w: PyTree, obs: jax.Array, y: jax.Array, damping=None):
+    def direction(
+        self, theta: PyTree, w: PyTree, obs: jax.Array, y: jax.Array, damping=None, curvature=None
+    ):
         """The actor's direction against the seed paper's follower and its
         :class:`DirectionInfo` for critic ``w``, computed in ``direction_dtype`` and returned in
-        float32 (the parameters' dtype)."""
+        float32 (the parameters' dtype). ``damping``, ``curvature``: instead of the config's."""
         cfg = self.cfg
         theta, w, obs, y = self._wide((theta, w, obs, y))
         direction, info = actor_direction_and_info(
@@ -248,7 +245,7 @@ class Learner:
             w,
             obs,
             y,
-            curvature=cfg.curvature,
+            curvature=cfg.curvature if curvature is None else curvature,
             solver=cfg.solver,
             block_size=cfg.block_size,
             cg_iters=cfg.cg_iters,
@@ -304,29 +301,24 @@ class Learner:
         cfg = self.cfg
         w = jax.tree_util.tree_map(lambda x: x[0], critic)  # Q1 is the follower
         obs = batch.obs
-        damping = self.damping(state.grad_steps)
+        damping = self.damping(state.grad_steps - 1)  # counted before this gradient step
         if cfg.follower == "td" and cfg.is_stackelberg:
             direction, grad_theta_j, cg_residual, q_pi, residual = self.td_direction(
                 state.actor, w, state.critic_target, batch, damping
             )
         else:
-            if cfg.follower == "actor":  # the critic leads: the actor takes the DPG step
-                direction, info = self._dpg(state.actor, w, obs, y)
-            else:
-                direction, info = self.direction(state.actor, w, obs, y, damping)
+            # The critic leads (follower "actor"): the actor takes the plain DPG step.
+            curvature = "none" if cfg.follower == "actor" else None
+            direction, info = self.direction(state.actor, w, obs, y, damping, curvature)
             grad_theta_j, cg_residual, q_pi = info.grad_theta_j, info.cg_residual, info.q
             residual = jnp.mean((q_pi - y) ** 2)
         neg = jax.tree_util.tree_map(jnp.negative, direction)
         updates, actor_opt = self.actor_tx.update(neg, state.actor_opt, state.actor)
         actor = optax.apply_updates(state.actor, updates)
 
-        d, g = flat_vector(direction), flat_vector(grad_theta_j)
-        d_norm, g_norm = norm(d), norm(g)
         metrics = dict(
             actor_objective=jnp.mean(q_pi),
-            d_norm=d_norm,
-            dpg_norm=g_norm,
-            cos_d_dpg=cosine(d, g, d_norm, g_norm),
+            **direction_metrics(direction, grad_theta_j),
             critic_residual=residual,
             cg_residual=cg_residual.astype(jnp.float32),
             action_saturation=self.saturation(state.actor, obs),
@@ -339,14 +331,6 @@ class Learner:
             critic_target=optax.incremental_update(state.critic, state.critic_target, tau),
         )
         return state, metrics
-
-    def _dpg(self, theta, w, obs, y):
-        """The plain DPG gradient through :meth:`direction`'s machinery (``curvature="none"``)."""
-        return self._narrow(
-            actor_direction_and_info(
-                self.q, self.pi, *self._wide((theta, w, obs, y)), curvature="none"
-            )
-        )
 
     def _grad_step(self, state: TrainState, batches: Batch):
         """``critic_updates`` critic steps (one batch each), then maybe the actor step."""
@@ -397,6 +381,14 @@ class Learner:
 
 def flat_vector(tree) -> jax.Array:
     return jnp.concatenate([x.ravel() for x in jax.tree_util.tree_leaves(tree)])
+
+
+def direction_metrics(direction: PyTree, plain: PyTree) -> dict[str, jax.Array]:
+    """``d_norm``, ``dpg_norm``, ``cos_d_dpg`` of a corrected direction against the plain
+    gradient it corrects."""
+    d, g = flat_vector(direction), flat_vector(plain)
+    d_norm, g_norm = norm(d), norm(g)
+    return dict(d_norm=d_norm, dpg_norm=g_norm, cos_d_dpg=cosine(d, g, d_norm, g_norm))
 
 
 def norm(v):

@@ -22,8 +22,9 @@ single row ``∇wJ, ∇θJ`` with ``s = 2``; and ``∇wJ = Gᵀu`` with ``u = 1/
 
 ``solver`` picks how ``(K2 + λI)^-1 ∇wJ`` is formed: ``"exact"`` (dense; for Gauss-Newton
 with ``R < |w|`` through the ``R x R`` system ``(λI + s·GGᵀ)``, by the push-through identity
-``(λI + sGᵀG)^-1 Gᵀu = Gᵀ(λI + sGGᵀ)^-1 u``), ``"block"`` (block diagonal of ``K2`` with blocks
-of ``block_size`` consecutive entries inside each parameter array, flattened row-major), or
+``G (λI + sGᵀG)^-1 b = (λI + sGGᵀ)^-1 G b`` with ``b = ∇wJ``), ``"block"`` (block diagonal of
+``K2`` with blocks of ``block_size`` consecutive entries inside each parameter array, flattened
+row-major), or
 ``"cg"`` (``cg_iters`` conjugate-gradient steps from zero, matrix-free).
 
 Per-sample quantities assume that ``Q_i`` depends on sample ``i`` only (no batch statistics in
@@ -110,8 +111,12 @@ def validate_direction_options(
         raise ValueError(f"block_size={block_size!r} is not allowed; it must be an integer >= 1")
     if isinstance(cg_iters, bool) or not isinstance(cg_iters, int) or cg_iters < 1:
         raise ValueError(f"cg_iters={cg_iters!r} is not allowed; it must be an integer >= 1")
-    if isinstance(damping, jax.Array):  # a schedule's traced value: checked where it is made
+    if isinstance(damping, jax.core.Tracer):  # a schedule's traced value: checked where made
         pass
+    elif isinstance(damping, jax.Array) and damping.ndim == 0:
+        validate_direction_options(
+            curvature, solver, block_size, cg_iters, float(damping), estimator, sign
+        )
     elif not isinstance(damping, int | float) or not math.isfinite(damping) or damping < 0:
         raise ValueError(f"damping={damping!r} is not allowed; it must be a finite number >= 0")
     if not isinstance(sign, int | float) or not math.isfinite(sign):
@@ -396,17 +401,42 @@ class _RowOps(NamedTuple):
 
 def _taps_leaves(taps: Taps, w: PyTree) -> list[LeafFactor]:
     """The :class:`LeafFactor` of each array of ``w``, in leaf order; checked."""
-    leaves = jax.tree_util.tree_leaves(taps.factors, is_leaf=lambda x: isinstance(x, LeafFactor))
+    return _factor_leaves(taps.factors, w, "q_taps")
+
+
+def _factor_leaves(factors: PyTree, w: PyTree, source: str) -> list[LeafFactor]:
+    """``factors`` as a list with one :class:`LeafFactor` per array of ``w``, in leaf order;
+    a ``ValueError`` naming ``source`` otherwise."""
+    leaves = jax.tree_util.tree_leaves(factors, is_leaf=lambda x: isinstance(x, LeafFactor))
     layout = leaf_layout(w)
     if len(leaves) != len(layout) or not all(
         isinstance(f, LeafFactor) and f.a.shape[1] * f.d.shape[1] == n
         for f, (_, n) in zip(leaves, layout, strict=False)
     ):
         raise ValueError(
-            "q_taps must return one LeafFactor per parameter array of w, in leaf order, with "
-            "a.shape[1] * d.shape[1] equal to that array's size"
+            f"{source} must return one LeafFactor per parameter array of w, in leaf order, "
+            "with a.shape[1] * d.shape[1] equal to that array's size"
         )
     return leaves
+
+
+def _factor_ops(leaves: list[LeafFactor], layout, ht_times: Callable) -> _RowOps:
+    """Per-sample Gauss-Newton rows (``s = 2/B``) given as per-layer factors."""
+    batch = leaves[0].a.shape[0]
+
+    def g_times(v):
+        return sum(f.times(v[o : o + n]) for f, (o, n) in zip(leaves, layout, strict=True))
+
+    return _RowOps(
+        scale=2.0 / batch,
+        n_rows=batch,
+        g_times=g_times,
+        gt_times=lambda r: jnp.concatenate([f.t_times(r) for f in leaves]),
+        ht_times=ht_times,
+        rows=lambda: jnp.concatenate([f.rows() for f in leaves], axis=1),
+        gram=lambda: sum(f.gram() for f in leaves),
+        leaves=lambda: leaves,
+    )
 
 
 def _factored_gauss_newton(
@@ -426,25 +456,10 @@ def _factored_gauss_newton(
     def ht_times(r):
         return pi_vjp((r[:, None] * taps.dq_da).astype(act.dtype))[0]
 
-    def g_times(v):
-        return sum(f.times(v[o : o + n]) for f, (o, n) in zip(leaves, layout, strict=True))
-
-    def gt_times(r):
-        return jnp.concatenate([f.t_times(r) for f in leaves])
-
     u = jnp.full((batch,), 1.0 / batch, theta_flat.dtype)
-    ops = _RowOps(
-        scale=2.0 / batch,
-        n_rows=batch,
-        g_times=g_times,
-        gt_times=gt_times,
-        ht_times=ht_times,
-        rows=lambda: jnp.concatenate([f.rows() for f in leaves], axis=1),
-        gram=lambda: sum(f.gram() for f in leaves),
-        leaves=lambda: leaves,
-    )
+    ops = _factor_ops(leaves, layout, ht_times)
     grad_theta_j = ht_times(u)
-    grad_w_j = gt_times(u)
+    grad_w_j = ops.gt_times(u)
     correction, residual = _solve_gauss_newton(
         ops, grad_w_j, solver, block_size, cg_iters, damping, layout
     )
@@ -784,20 +799,6 @@ def total_derivative_and_info(
     return unravel_x(grad_x - cross), info
 
 
-def _check_factors(factors: PyTree, w: PyTree) -> list[LeafFactor]:
-    leaves = jax.tree_util.tree_leaves(factors, is_leaf=lambda x: isinstance(x, LeafFactor))
-    layout = leaf_layout(w)
-    if len(leaves) != len(layout) or not all(
-        isinstance(f, LeafFactor) and f.a.shape[1] * f.d.shape[1] == n
-        for f, (_, n) in zip(leaves, layout, strict=False)
-    ):
-        raise ValueError(
-            "residual_factors must return one LeafFactor per parameter array of w, in leaf "
-            "order, with a.shape[1] * d.shape[1] equal to that array's size"
-        )
-    return leaves
-
-
 def stackelberg_direction_and_info(
     objective_fn: ObjectiveFn,
     residual_fn: ResidualFn,
@@ -839,7 +840,7 @@ def stackelberg_direction_and_info(
     scale = 2.0 / batch
 
     def factor_leaves():
-        return _check_factors(residual_factors(w), w)
+        return _factor_leaves(residual_factors(w), w, "residual_factors")
 
     def rows():  # Rw, (B, |w|): B reverse passes; the reference path for a generic follower
         return jax.jacrev(lambda wf: residuals(theta_flat, wf))(w_flat)
@@ -871,19 +872,7 @@ def stackelberg_direction_and_info(
         )
     else:  # gauss-newton: K2 = s RwᵀRw, K1 = s RθᵀRw
         if residual_factors is not None:
-            leaves = factor_leaves()
-            ops = _RowOps(
-                scale=scale,
-                n_rows=batch,
-                g_times=lambda v: sum(
-                    f.times(v[o : o + n]) for f, (o, n) in zip(leaves, layout, strict=True)
-                ),
-                gt_times=lambda q: jnp.concatenate([f.t_times(q) for f in leaves]),
-                ht_times=lambda q: rtheta_vjp(q)[0],
-                rows=lambda: jnp.concatenate([f.rows() for f in leaves], axis=1),
-                gram=lambda: sum(f.gram() for f in leaves),
-                leaves=lambda: leaves,
-            )
+            ops = _factor_ops(factor_leaves(), layout, lambda q: rtheta_vjp(q)[0])
         else:
             _, rw_times = jax.linearize(lambda wf: residuals(theta_flat, wf), w_flat)
             _, rwt_vjp = jax.vjp(lambda wf: residuals(theta_flat, wf), w_flat)

@@ -216,11 +216,16 @@ class Agent:
             follower = "actor"
         if forms_dense_hessian(cfg) and n_w > DENSE_HESSIAN_LIMIT:
             nbytes = np.dtype(cfg.direction_dtype).itemsize
+            instead = (
+                "use --solver=cg, or smaller --actor-hidden"
+                if follower == "actor"
+                else "use --solver=cg, or --solver=block (the block diagonal: SDDPG-BD, another "
+                "method), or smaller --critic-hidden"
+            )
             raise ConfigError(
                 f"--curvature=hessian --solver={cfg.solver} forms the dense Hessian of the "
                 f"{follower}'s {n_w} parameters ({nbytes * n_w**2 / 1e9:.1f} GB); allowed up to "
-                f"{DENSE_HESSIAN_LIMIT} parameters: use --solver=cg, or --solver=block (the "
-                "block diagonal: SDDPG-BD, another method), or smaller --critic-hidden"
+                f"{DENSE_HESSIAN_LIMIT} parameters: {instead}"
             )
         self.buffer = ReplayBuffer(self.obs_dim, self.learner.act_dim, cfg.buffer_size)
         self.rng = np.random.default_rng(cfg.seed)
@@ -498,14 +503,21 @@ class Agent:
                 if self.cfg.on_divergence != "rollback":
                     kept += (
                         " (--resume --on-divergence rollback goes on from it with a halved "
-                        "actor step size"
+                        + (
+                            "critic"
+                            if self.cfg.follower == "actor" and self.cfg.is_stackelberg
+                            else "actor"
+                        )
+                        + " step size"
                         + (" and 10x the damping)" if self.cfg.is_stackelberg else ")")
                     )
             raise TrainingDiverged(where + kept)
         if ckpt is None or not ckpt.exists():
             raise TrainingDiverged(where + "; no checkpoint to roll back to")
         old = self.cfg
-        changes = {"actor_lr": old.actor_lr / 2}
+        # The corrected player's step is halved: the critic's where it leads, else the actor's.
+        lr = "critic_lr" if old.follower == "actor" and old.is_stackelberg else "actor_lr"
+        changes = {lr: getattr(old, lr) / 2}
         if old.is_stackelberg:
             changes["damping"] = max(old.damping * 10, 1e-8)
         self.cfg = dataclasses.replace(old, **changes)
@@ -627,10 +639,9 @@ class Agent:
         rolled_back = snap.get("loop", {}).get("rollbacks", 0)
         if rolled_back and check_config:
             # A rollback changed these on purpose; the checkpoint's values win.
-            ignore |= {"actor_lr", "damping"}
-            self.cfg = dataclasses.replace(
-                self.cfg, actor_lr=saved["actor_lr"], damping=saved["damping"]
-            )
+            changed = ("actor_lr", "critic_lr", "damping")
+            ignore |= set(changed)
+            self.cfg = dataclasses.replace(self.cfg, **{k: saved[k] for k in changed if k in saved})
             self.learner = self._build_learner()
         # A field newer than the checkpoint was its default when the checkpoint was written.
         defaults = {f.name: f.default for f in dataclasses.fields(Config)}
