@@ -36,7 +36,7 @@ FAST = ["--preset", "paper", "--no-progress", "--no-tensorboard"]
         (["--algo", "std3-td", "--follower", "critic"], "choose one of paper, td, actor"),
         (
             ["--algo", "stddpg-zheng-critic-leads", "--solver", "exact", "--damping", "1e-3"]
-            + ["--preset", "standard"],
+            + ["--damping-decay", "0", "--preset", "standard"],
             "dense Hessian of the actor's",
         ),
     ],

@@ -503,11 +503,7 @@ class Agent:
                 if self.cfg.on_divergence != "rollback":
                     kept += (
                         " (--resume --on-divergence rollback goes on from it with a halved "
-                        + (
-                            "critic"
-                            if self.cfg.follower == "actor" and self.cfg.is_stackelberg
-                            else "actor"
-                        )
+                        + rollback_lr(self.cfg).removesuffix("_lr")
                         + " step size"
                         + (" and 10x the damping)" if self.cfg.is_stackelberg else ")")
                     )
@@ -515,8 +511,7 @@ class Agent:
         if ckpt is None or not ckpt.exists():
             raise TrainingDiverged(where + "; no checkpoint to roll back to")
         old = self.cfg
-        # The corrected player's step is halved: the critic's where it leads, else the actor's.
-        lr = "critic_lr" if old.follower == "actor" and old.is_stackelberg else "actor_lr"
+        lr = rollback_lr(old)
         changes = {lr: getattr(old, lr) / 2}
         if old.is_stackelberg:
             changes["damping"] = max(old.damping * 10, 1e-8)
@@ -639,7 +634,7 @@ class Agent:
         rolled_back = snap.get("loop", {}).get("rollbacks", 0)
         if rolled_back and check_config:
             # A rollback changed these on purpose; the checkpoint's values win.
-            changed = ("actor_lr", "critic_lr", "damping")
+            changed = (rollback_lr(Config.from_dict(saved)), "damping")
             ignore |= set(changed)
             self.cfg = dataclasses.replace(self.cfg, **{k: saved[k] for k in changed if k in saved})
             self.learner = self._build_learner()
@@ -685,6 +680,12 @@ class Agent:
             )
             self.env.reset(seed=self.cfg.seed + self.step)
             self.obs = None
+
+
+def rollback_lr(cfg: Config) -> str:
+    """The step size a rollback halves: the corrected player's, the critic's where it leads
+    (``follower="actor"``), else the actor's."""
+    return "critic_lr" if cfg.follower == "actor" and cfg.is_stackelberg else "actor_lr"
 
 
 def run_episode(env, act, seed: int, frames: list | None = None) -> float:
