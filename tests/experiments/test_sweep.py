@@ -104,8 +104,9 @@ def test_the_local_backend_handles_sigint_and_sigterm_while_it_runs_unless_ignor
 
     seen = []
 
-    def execute(run):  # what the handlers are while a run goes on
+    def execute(run, wait=False):  # what the handlers are while a run goes on
         seen.append((signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)))
+        return "finished"
 
     monkeypatch.setattr(sweep_module, "execute", execute)
     before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
@@ -180,7 +181,7 @@ def test_a_diverged_run_is_skipped_unless_rollback_can_take_it_on(tmp_path, monk
     launched, exit_codes = [], []
 
     class FakeTrain:  # a `stackrl train` process that diverges if told to
-        def __init__(self, cmd, stdout, stderr):
+        def __init__(self, cmd, stdout, stderr, **kwargs):  # pass_fds, env: the run's lock
             launched.append(cmd)
             self.returncode = exit_codes.pop(0) if exit_codes else 0
             if self.returncode == 3:

@@ -22,17 +22,27 @@ Flags after `--` go to every `stackrl train`.
 from __future__ import annotations
 
 import argparse
+import functools
 import re
 import signal
 import subprocess
 import sys
 import threading
+import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
 from stackrl.algos.config import ConfigError, parse_algo_spec
 from stackrl.train.agent import checkpoint_path, stop_signals
+from stackrl.train.lock import (
+    LOCK_NAME,
+    RunDirInUse,
+    RunLock,
+    describe,
+    holder,
+    remove_created_dirs,
+)
 
 
 @dataclass(frozen=True)
@@ -45,7 +55,9 @@ class Run:
     out: Path
     extra: tuple[str, ...] = ()
 
-    def command(self) -> list[str]:
+    def command(self, resume: bool | None = None) -> list[str]:
+        """The ``stackrl train`` command; ``resume``: whether to pass ``--resume`` (default:
+        whether the run's folder holds anything besides its lock file)."""
         algo, overrides = parse_algo_spec(self.algo)
         cmd = [sys.executable, "-m", "stackrl.cli", "train", "--algo", algo]
         for key, value in overrides.items():
@@ -56,9 +68,16 @@ class Run:
                 cmd += [flag, str(value)]
         cmd += ["--env", self.env, "--seed", str(self.seed), "--steps", str(self.steps)]
         cmd += ["--preset", self.preset, "--out", str(self.out), "--no-progress", *self.extra]
-        if self.out.exists():
+        if resume is None:
+            resume = started(self.out)
+        if resume:
             cmd.append("--resume")
         return cmd
+
+
+def started(run_dir: Path) -> bool:
+    """Whether a run's folder holds anything besides its lock file."""
+    return run_dir.is_dir() and any(p.name != LOCK_NAME for p in run_dir.iterdir())
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -145,13 +164,54 @@ def plan(algos, envs, seeds, steps, preset, out: Path, extra=()) -> list[Run]:
     ]
 
 
-def execute(run: Run) -> str:
-    """Run one training to completion; 'skipped', 'finished', 'diverged (...)' or
-    'failed (exit N, ...)'."""
+IN_USE = "in use by "
+
+
+def execute(run: Run, wait: bool = False) -> str:
+    """Run one training to completion; 'skipped', 'finished', 'diverged (...)',
+    'failed (exit N, ...)', or 'in use by ...' where another process holds the run's folder
+    (with ``wait``: wait until it lets go, then go on as usual).
+
+    The sweep takes the run folder's lock before it reads or writes anything of the run (its
+    folder or its log beside it) and hands it to the trainer, so two sweeps over one folder, or
+    a retried Ray task and its first attempt, never run one seed at once."""
+    existed = run.out.exists()
+    run.out.mkdir(parents=True, exist_ok=True)
+    lock = _lock(run, wait)
+    if isinstance(lock, str):
+        if not existed:
+            remove_created_dirs([run.out])
+        return lock
+    try:
+        return _execute_locked(run, lock, existed)
+    finally:
+        lock.release()
+        if not existed and not started(run.out):  # made only to be locked: leave no trace
+            remove_created_dirs([run.out])
+
+
+def _lock(run: Run, wait: bool) -> RunLock | str:
+    """The run folder's lock; if another process holds it, its description (``IN_USE``...),
+    or with ``wait`` the lock once it is free (polling, so that a stopped sweep stops)."""
+    while True:
+        try:
+            return RunLock.acquire(run.out)
+        except RunDirInUse:
+            who = IN_USE + describe(holder(run.out))
+            if not wait or _stop.received:
+                return who
+            time.sleep(WAIT_POLL_S)
+
+
+# Seconds between two tries at a run folder another process holds.
+WAIT_POLL_S = 1.0
+
+
+def _execute_locked(run: Run, lock: RunLock, existed: bool) -> str:
     if finished_steps(run.out) >= run.steps:
         return "skipped"
     log = run.out.parent / f"{run.out.name}.log"  # beside the run: train refuses foreign files
-    if log.exists() and not run.out.exists():
+    if log.exists() and not (existed and started(run.out)):
         # The run's folder was removed: it starts again, and its old log is kept aside.
         log.replace(log.with_name(log.name + ".old"))
     said = divergence_message(run.out)  # "" for a removed folder: its log was set aside
@@ -161,10 +221,15 @@ def execute(run: Run) -> str:
             return _diverged_status(run, said, log, skipped=True)
     if _stop.received:
         return "not started (the sweep was stopped)"
-    run.out.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a") as f:
         start = f.tell()  # this attempt's output starts here (the log keeps every attempt)
-        proc = subprocess.Popen(run.command(), stdout=f, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(
+            run.command(),
+            stdout=f,
+            stderr=subprocess.STDOUT,
+            pass_fds=(lock.fd,),  # the trainer adopts the sweep's lock (RunLock.acquire)
+            env=lock.child_env(),
+        )
         with _stop.lock:
             _stop.live.add(proc)
         try:
@@ -223,9 +288,20 @@ class _Stop:
 _stop = _Stop()
 
 
+def execute_all(runs: list[Run], map_fn=map) -> list[str]:
+    """Every run: first those no other process holds, then (waiting for each) the ones that
+    were in use, which are then skipped if their holder finished them, or taken on."""
+    status = list(map_fn(execute, runs))
+    busy = [i for i, s in enumerate(status) if s.startswith(IN_USE)]
+    waited = map_fn(functools.partial(execute, wait=True), [runs[i] for i in busy])
+    for i, s in zip(busy, waited, strict=True):
+        status[i] = s if s.startswith(IN_USE) else f"{s} (after waiting: it was {status[i]})"
+    return status
+
+
 def run_local(runs: list[Run], workers: int) -> list[str]:
     with stop_signals(_stop.handler), ThreadPoolExecutor(max_workers=workers) as pool:
-        return list(pool.map(execute, runs))
+        return execute_all(runs, pool.map)
 
 
 def run_ray(runs: list[Run], address: str | None, num_cpus: int | None = None) -> list[str]:
@@ -239,7 +315,7 @@ def run_ray(runs: list[Run], address: str | None, num_cpus: int | None = None) -
 
     @ray.remote(num_cpus=1)
     def group_task(group: list[Run]) -> list[str]:
-        return [execute(r) for r in group]
+        return execute_all(group)
 
     groups: dict[tuple[str, str], list[Run]] = {}
     for r in runs:
@@ -296,7 +372,8 @@ def cmd_sweep(args: list[str]) -> int:
     failed = sum(s.startswith("failed") for s in results)
     diverged = sum(s.startswith("diverged") for s in results)
     stopped = sum(s.startswith(("interrupted", "not started")) for s in results)
-    ok = len(runs) - failed - diverged - stopped
+    busy = sum(s.startswith(IN_USE) for s in results)
+    ok = len(runs) - failed - diverged - stopped - busy
     summary = f"{len(runs)} runs: {ok} ok, {diverged} diverged, {failed} failed"
     if _stop.received:
         name = signal.Signals(_stop.received[0]).name
@@ -304,5 +381,7 @@ def cmd_sweep(args: list[str]) -> int:
         return 128 + _stop.received[0]
     if stopped:  # signalled from elsewhere, not through the sweep
         summary += f", {stopped} interrupted (rerun the same command to go on)"
+    if busy:
+        summary += f", {busy} in use by another process"
     print(summary)
-    return 1 if failed or diverged or stopped else 0
+    return 1 if failed or diverged or stopped or busy else 0

@@ -49,6 +49,7 @@ from stackrl.core.networks import numpy_actor
 from stackrl.train import envs
 from stackrl.train.buffer import ReplayBuffer
 from stackrl.train.files import CsvLog, atomic_pickle, atomic_write_bytes
+from stackrl.train.lock import LOCK_NAME, RunLock, remove_created_dirs
 
 # 2: TrainState lost its PRNG key (TD3's target noise comes with the batch). Format 1 is read.
 CHECKPOINT_FORMAT = 2
@@ -241,6 +242,7 @@ class Agent:
         self._acc_log, self._acc_eval = _Mean(), _Mean()
         self._update_ms = _Mean()
         self.out: Path | None = None
+        self._lock: RunLock | None = None  # held from attach() to close()
         self._progress: CsvLog | None = None
         self._diagnostics: CsvLog | None = None
         self._tb = None
@@ -298,9 +300,31 @@ class Agent:
                 ) from None
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--out={str(out)!r} is a file; a run directory is required")
+        if self._lock is not None:
+            raise ConfigError(f"this agent is already attached to {self._lock.run_dir}")
+        created = [d for d in (out, *out.parents) if not d.exists()]
+        lock_file_was_there = (out / LOCK_NAME).exists()
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            lock = RunLock.acquire(out)  # RunDirInUse if another process writes there
+        except OSError as exc:
+            remove_created_dirs(created)
+            raise ConfigError(f"--out={str(out)!r} cannot be written: {exc.strerror}") from None
+        try:
+            self._attach_locked(out, resume, existed=out not in created)
+        except BaseException:
+            if not lock_file_was_there:  # a refused attach leaves the directory as it was
+                (out / LOCK_NAME).unlink(missing_ok=True)
+            lock.release()
+            remove_created_dirs(created)
+            raise
+        self._lock = lock
+
+    def _attach_locked(self, out: Path, resume: bool, existed: bool) -> None:
         ckpt = checkpoint_path(out)
-        ours = {"config.json", "progress.csv", "diagnostics.csv", "tb", "checkpoint"}
-        killed_early = out.is_dir() and {p.name for p in out.iterdir()} <= ours
+        ours = {"config.json", "progress.csv", "diagnostics.csv", "tb", "checkpoint", LOCK_NAME}
+        present = {p.name for p in out.iterdir()}
+        killed_early = existed and present <= ours
         if resume and not ckpt.exists() and killed_early:
             # Killed before its first checkpoint: nothing was saved, so it starts again.
             print(f"stackrl: {out} has no checkpoint yet; starting it from step 0", file=sys.stderr)
@@ -313,7 +337,7 @@ class Agent:
                 raise ConfigError(f"--resume: no checkpoint at {ckpt}")
             self._load_checkpoint(ckpt)
             print(f"stackrl: resuming {out} at step {self.step}", file=sys.stderr)
-        elif out.exists() and any(out.iterdir()):
+        elif present - {LOCK_NAME}:
             raise ConfigError(
                 f"--out={str(out)!r} already exists and is not empty; pass --resume to continue "
                 "it or choose another directory (nothing was overwritten)"
@@ -357,6 +381,11 @@ class Agent:
         atomic_write_bytes(self.out / "config.json", data)
 
     def close(self) -> None:
+        """Close the logs and release the run directory's lock (``attach``); a process that
+        exits releases it too."""
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
         if self._tb is not None:
             self._tb.close()
             self._tb = None
