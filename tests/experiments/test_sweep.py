@@ -238,3 +238,43 @@ def test_a_diverged_run_is_skipped_unless_rollback_can_take_it_on(tmp_path, monk
     assert status() == "finished" and len(launched) == 4
     assert "step 9050" in (run_dir.parent / "seed-0.log.old").read_text()
     assert "diverged" not in log.read_text()
+
+
+@pytest.mark.slow
+def test_two_sweeps_over_one_folder_run_each_seed_once_and_end_complete(tmp_path):
+    # Two sweeps started together over the same folder (a sweep launched twice): neither ever
+    # runs a seed the other is running. Each seed is finished by exactly one of them, the other
+    # skips it (at once, or after waiting for it), both end with status 0, and every run's
+    # progress.csv is the one a single writer makes.
+    import subprocess
+    import sys
+
+    def command(out):
+        cmd = [sys.executable, "-m", "stackrl.cli", "sweep", "--algos", "td3", "--envs"]
+        cmd += ["InvertedPendulum-v5", "--seeds", "0-2", "--steps", "600", "--out", str(out)]
+        return [*cmd, "--workers", "1", *TRAIN]
+
+    out = tmp_path / "shared"
+    procs = [
+        subprocess.Popen(command(out), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        for _ in range(2)
+    ]
+    said = [p.communicate(timeout=900)[0] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0], said
+    for seed in range(3):
+        lines = [line for text in said for line in text.splitlines() if f"seed {seed} " in line]
+        assert len(lines) == 2, said
+        assert sum(" finished" in line for line in lines) == 1, lines
+        assert sum(" skipped" in line for line in lines) == 1, lines
+    alone = tmp_path / "alone"
+    single = subprocess.run(command(alone), capture_output=True, text=True, timeout=900)
+    assert single.returncode == 0, single.stdout
+    for seed in range(3):
+        rel = f"InvertedPendulum-v5/td3/seed-{seed}"
+        rows = read_rows(out / rel / "progress.csv")
+        steps = [int(r["step"]) for r in rows]
+        assert steps == [150, 300, 450, 600], steps
+        want = read_rows(alone / rel / "progress.csv")
+        for row, ref in zip(rows, want, strict=True):
+            for key in ("step", "eval_return_mean", "critic_loss", "train_episode_return"):
+                assert row[key] == ref[key], (seed, key)
