@@ -8,8 +8,11 @@ stackrl list
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
+import re
 import signal
 import sys
 from collections.abc import Callable
@@ -59,6 +62,52 @@ class _Stopper:
             self.agent.request_stop(signal.Signals(signum).name)
 
 
+def _tyro_cli(tyro, *args, prog: str, **kwargs):
+    """``tyro.cli``, with its error panels (a malformed value, an unknown flag) turned into one
+    line: a :class:`UsageError` saying what was wrong, and what tyro suggests. Help still
+    prints as tyro formats it."""
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(captured):
+            return tyro.cli(*args, prog=prog, **kwargs)
+    except SystemExit as exc:
+        if exc.code in (0, None):
+            sys.stderr.write(captured.getvalue())
+            raise
+        raise UsageError(_one_line(captured.getvalue(), prog)) from None
+
+
+def _one_line(panel: str, prog: str) -> str:
+    """The first block of a tyro error panel as one line, with the flags it suggests. tyro
+    draws the panel in box characters on a terminal that takes them (the title in the top
+    border) and in plain text otherwise (the title as the first block); both are read."""
+    panel = re.sub(r"\x1b\[[0-9;]*m", "", panel)  # colours, where the terminal takes them
+    lines = [line.strip() for line in panel.splitlines() if line.strip()]
+    boxed = bool(lines) and lines[0].startswith("╭")
+    blocks: list[list[str]] = [[]]
+    for line in lines:
+        if line[0] in "╭╰":  # the top border (with the title) and the bottom one
+            continue
+        text = line.strip("│").strip()
+        if text and set(text) <= set("─-"):  # a separator
+            blocks.append([])
+        elif text:
+            blocks[-1].append(text)
+    blocks = [b for b in blocks if b][0 if boxed else 1 :]
+    if not blocks:
+        return f"could not parse the arguments (see {prog} --help)"
+    message = " ".join(blocks[0])
+    if message.startswith("Error parsing "):  # "Error parsing --steps: ..." -> "--steps: ..."
+        message = message.removeprefix("Error parsing ")
+    message = message[0].lower() + message[1:]
+    for other in blocks[1:]:
+        if other[0].lower().startswith("perhaps you meant"):
+            flags = [w for line in other[1:] for w in line.split() if w.startswith("--")]
+            if flags:
+                message += f"; perhaps you meant {', '.join(dict.fromkeys(flags))}"
+    return f"{message} (see {prog} --help)"
+
+
 def cmd_train(args: list[str]) -> int:
     import tyro
 
@@ -66,7 +115,8 @@ def cmd_train(args: list[str]) -> int:
 
     algo, preset, rest = _split_preselectors(args)
     default = resolve(algo, preset)
-    cfg = tyro.cli(
+    cfg = _tyro_cli(
+        tyro,
         Config,
         default=default,
         args=rest,

@@ -33,6 +33,11 @@ FAST = ["--preset", "paper", "--no-progress", "--no-tensorboard"]
         (["--algo", "fstd3", "--damping", "0"], "must be > 0 with --solver=block"),
         (["--algo", "sddpg", "--preset", "standard"], "dense Hessian"),
         (["--algo", "sddpg-td", "--backup-actor", "target"], "the cross term K1 is 0"),
+        # tyro's own errors, as one line: a malformed value, an unknown flag (with its hint).
+        (["--steps", "abc"], "--steps: invalid literal for int() with base 10: 'abc'"),
+        (["--actor-hidden", "1", "x"], "--actor-hidden: Could not find valid parse"),
+        (["--stesp", "10"], "unrecognized options: --stesp, 10; perhaps you meant --steps"),
+        (["--no-such-flag"], "unrecognized options: --no-such-flag (see stackrl train --help)"),
         (["--algo", "std3-td", "--follower", "critic"], "choose one of paper, td, actor"),
         (
             ["--algo", "stddpg-zheng-critic-leads", "--solver", "exact", "--damping", "1e-3"]
