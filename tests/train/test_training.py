@@ -220,10 +220,33 @@ def test_checkpoint_every_is_independent_of_eval_every(tmp_path):
 
 
 def test_truncation_bootstraps_termination_does_not():
-    agent = fast_agent(seed=0)
+    # A time limit of 4 steps truncates most episodes; InvertedPendulum terminates the others
+    # when it falls. Every stored flag must be the step's termination, never its truncation:
+    # a time-limited transition is stored as "not terminated", so its backup bootstraps.
+    import gymnasium as gym
+
+    class Record(gym.Wrapper):
+        def __init__(self, env):
+            super().__init__(env)
+            self.term, self.trunc = [], []
+
+        def step(self, action):
+            out = self.env.step(action)
+            self.term.append(bool(out[2]))
+            self.trunc.append(bool(out[3]) and not out[2])
+            return out
+
+    env = Record(gym.make("InvertedPendulum-v5", max_episode_steps=4))
+    agent = stackrl.make("td3", env=env, seed=0, **{**FAST_KW, "eval_every": 10_000})
     agent.learn(1200)
-    # InvertedPendulum terminates when it falls; stored flags are terminations only.
-    assert agent.buffer.term[: agent.buffer.size].sum() == agent.episodes
+    n = agent.buffer.size  # the training steps; the final evaluation's follow on this env
+    assert n == 1200
+    stored = agent.buffer.term[:n].astype(bool)
+    term, trunc = env.term[:n], env.trunc[:n]
+    assert stored.tolist() == term  # one row per step, in order: the terminations
+    assert sum(trunc) > 50 and sum(term) > 50  # both kinds of episode end happened
+    assert not stored[np.asarray(trunc)].any()
+    assert sum(term) + sum(trunc) == agent.episodes
 
 
 def test_target_noise_with_several_critic_updates_per_step_has_the_right_shapes(tmp_path):
@@ -357,5 +380,8 @@ def test_observation_normalization_trains_saves_and_resumes(tmp_path):
     obs = straight.buffer.obs[:16]
     straight.save(tmp_path / "a.pkl")
     np.testing.assert_array_equal(stackrl.load(tmp_path / "a.pkl").act(obs), straight.act(obs))
-    plain = fast_agent("fstd3", seed=1, steps=3000)
+    # Normalisation changed what was learned: an agent trained the same way without it acts
+    # differently (before, this compared with an untrained agent, which any training passes).
+    plain = fast_agent("fstd3", seed=1, steps=3000).learn()
     assert not np.array_equal(plain.act(obs), straight.act(obs))
+    assert not np.array_equal(plain.obs_norm(obs), straight.obs_norm(obs))
