@@ -34,10 +34,7 @@ def test_every_command_has_help_and_none_shows_an_escaped_percent_sign(capsys, m
     # for the one shows up doubled in the other.
     monkeypatch.setenv("COLUMNS", "400")
     for command in COMMANDS:
-        try:
-            main([command, "--help"])
-        except SystemExit as exc:
-            assert exc.code == 0, command
+        assert main([command, "--help"]) == 0, command  # main returns a parser's exit code
         out = capsys.readouterr().out
         assert "usage" in out.lower(), command
         assert "%%" not in out, (command, out)

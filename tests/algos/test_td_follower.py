@@ -130,6 +130,14 @@ def test_td3_follower_holds_the_smoothing_noise_and_takes_the_clipped_minimum():
     assert np.linalg.norm(flat(grad)) > 0
     stopped = jax.grad(lambda t: jnp.sum(lrn.backup(t, state.critic_target, b)))(state.actor)
     assert np.linalg.norm(flat(stopped)) == 0
+    # A terminal transition's target does not depend on the actor: its row of ∂y/∂θ is 0.
+    rows = jax.jacobian(lambda t: lrn.backup(t, state.critic_target, b, True))(state.actor)
+    rows = np.concatenate(
+        [np.asarray(x).reshape(B, -1) for x in jax.tree_util.tree_leaves(rows)], axis=1
+    )
+    terminal = np.asarray(b.term) == 1
+    assert terminal.any() and (~terminal).any()
+    assert np.all(rows[terminal] == 0) and np.all(np.abs(rows[~terminal]).sum(axis=1) > 0)
 
 
 @pytest.mark.parametrize("backup_actor", ["target", "live"])
@@ -272,12 +280,17 @@ def test_the_critic_leader_actor_takes_the_plain_dpg_step_at_the_pre_update_crit
     )
     want = jax.tree_util.tree_map(jnp.add, state.actor, updates)
     np.testing.assert_allclose(flat(new.actor), flat(want), rtol=0, atol=1e-6)
-    # ... while the critic's step is the corrected one: not Adam on the plain TD gradient.
+    # ... while the critic's step is Adam on the leader's corrected gradient, not on the plain
+    # TD gradient.
+    _, corrected, _ = jax.jit(lrn._critic_leader_gradient)(state, b)
     y = lrn.backup(state.actor, state.critic_target, b)
     plain = jax.grad(lambda c: critic_loss(lrn.q_all(c, b.obs, b.act), y))(state.critic)
-    updates, _ = lrn.critic_tx.update(plain, state.critic_opt, state.critic)
-    plain_critic = jax.tree_util.tree_map(jnp.add, state.critic, updates)
-    assert np.max(np.abs(flat(new.critic) - flat(plain_critic))) > 1e-5
+    after = {}
+    for name, grad in [("corrected", corrected), ("plain", plain)]:
+        updates, _ = lrn.critic_tx.update(grad, state.critic_opt, state.critic)
+        after[name] = jax.tree_util.tree_map(jnp.add, state.critic, updates)
+    np.testing.assert_allclose(flat(new.critic), flat(after["corrected"]), rtol=0, atol=1e-6)
+    assert np.max(np.abs(flat(new.critic) - flat(after["plain"]))) > 1e-5
 
 
 @pytest.mark.parametrize(

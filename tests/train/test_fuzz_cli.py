@@ -73,7 +73,10 @@ def test_random_overrides_succeed_or_exit_2_with_a_message(tmp_path, capsys, arg
     err = capsys.readouterr().err
     assert "Traceback" not in err
     assert code in (0, 2, 3), (code, err)
-    if code == 2:
-        assert err.strip(), "exit 2 without a message"
+    if code in (2, 3):  # one line of ours says what went wrong (others may be warnings)
+        ours = [line for line in err.splitlines() if line.startswith("stackrl train:")]
+        assert len(ours) == 1, (code, err)
+        if code == 3:
+            assert "diverged at step" in ours[0], err
     if code == 0:
         assert (out / "progress.csv").exists()

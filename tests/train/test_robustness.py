@@ -49,6 +49,8 @@ def test_rollback_restores_checkpoint_lowers_step_size_and_goes_on(tmp_path):
     agent.learn()
     assert agent.step == 3000 and agent.rollbacks == 1
     assert agent.cfg.actor_lr == lr / 2 and agent.cfg.damping == damping * 10
+    # ... and the learner was rebuilt with them (its Adam and direction read its own config).
+    assert agent.learner.cfg.actor_lr == lr / 2 and agent.learner.cfg.damping == damping * 10
     for name in ("progress.csv", "diagnostics.csv"):  # replayed rows are not duplicated
         steps = [int(r["step"]) for r in read_rows(tmp_path / "run" / name)]
         assert steps == sorted(set(steps)), (name, steps)
@@ -57,7 +59,7 @@ def test_rollback_restores_checkpoint_lowers_step_size_and_goes_on(tmp_path):
     # The rolled-back values stay in force when the run is resumed later.
     again = fast_agent("fstd3", seed=0, on_divergence="rollback", steps=4000)
     again.attach(tmp_path / "run", resume=True)
-    assert again.cfg.actor_lr == lr / 2
+    assert again.cfg.actor_lr == lr / 2 and again.learner.cfg.actor_lr == lr / 2
     again.learn()
     assert again.step == 4000
 

@@ -204,22 +204,10 @@ HYPER_PRESETS: dict[str, dict[str, Any]] = {
         update_after=1_000,
         update_every=50,
     ),
-    # 256x256 networks with the step sizes CleanRL and SB3 use for TD3.
-    "standard": dict(
-        actor_hidden=(256, 256),
-        critic_hidden=(256, 256),
-        actor_lr=3e-4,
-        critic_lr=3e-4,
-        tau=5e-3,
-        batch_size=256,
-        gamma=0.99,
-        expl_noise=0.1,
-        buffer_size=1_000_000,
-        start_steps=10_000,
-        update_after=1_000,
-        update_every=1,
-    ),
 }
+# 256x256 networks with the step sizes CleanRL and SB3 use for TD3: the Config defaults, read
+# from them (one source of truth), for the fields the paper preset sets.
+HYPER_PRESETS["standard"] = {name: getattr(Config(), name) for name in HYPER_PRESETS["paper"]}
 
 _DDPG = dict(twin_critics=False, policy_delay=1, target_noise=0.0, critic_updates=1)
 _TD3 = dict(twin_critics=True, policy_delay=2, target_noise=0.2, noise_clip=0.5, critic_updates=1)
