@@ -2,7 +2,7 @@ PY ?= python3.11
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test lint format bench clean
+.PHONY: demo test test-fast lint format bench clean
 
 # One virtual environment for everything; re-installed when pyproject.toml changes.
 $(VENV)/.installed: pyproject.toml
@@ -33,6 +33,11 @@ TEST_MAXPROCS ?= 4
 
 test: $(VENV) lint
 	$(BIN)/python -m pytest -n $(TEST_WORKERS) --maxprocesses $(TEST_MAXPROCS)
+
+# The fast tier, for the edit-test loop: everything but the slow tests (marked by hand or listed
+# in tests/slow_tests.txt by measurement) and the golden-data ones; CI runs `make test`.
+test-fast: $(VENV) lint
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --maxprocesses $(TEST_MAXPROCS) -m "not slow and not golden"
 
 bench: $(VENV)
 	$(BIN)/python benchmarks/sps.py

@@ -69,6 +69,13 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("log", help="the file STACKRL_TEST_CPU_LOG named")
     parser.add_argument("--top", type=int, default=25, help="rows per table (default 25)")
+    parser.add_argument(
+        "--write-slow",
+        default=None,
+        help="also write the tests that took at least --threshold CPU seconds, one node id a "
+        "line, to this file (tests/slow_tests.txt: what `make test-fast` leaves out)",
+    )
+    parser.add_argument("--threshold", type=float, default=1.5, help="seconds (default 1.5)")
     ns = parser.parse_args(argv)
     if ns.top < 1:
         parser.error(f"--top={ns.top!r}: must be at least 1")
@@ -81,6 +88,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(summary(rows, ns.top))
+    if ns.write_slow:
+        slow = sorted({nodeid for cpu, _, _, _, nodeid in rows if cpu >= ns.threshold})
+        header = (
+            f"# Tests that took >= {ns.threshold:g} CPU s in a full run; `make test-fast` leaves\n"
+            "# them out (tests/conftest.py marks them slow). Regenerate:\n"
+            "#   rm -f /tmp/cpu.log && STACKRL_TEST_CPU_LOG=/tmp/cpu.log make test\n"
+            "#   .venv/bin/python benchmarks/suite_cpu.py /tmp/cpu.log"
+            f" --write-slow {ns.write_slow} --threshold {ns.threshold:g}\n"
+        )
+        with open(ns.write_slow, "w") as f:
+            f.write(header + "".join(f"{nodeid}\n" for nodeid in slow))
+        print(f"wrote {len(slow)} of {len(rows)} tests to {ns.write_slow}")
     return 0
 
 

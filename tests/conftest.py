@@ -8,6 +8,7 @@ import os
 import shutil
 import tempfile
 import warnings
+from pathlib import Path
 
 # One persistent JAX compilation cache for the whole suite and the processes it starts: most
 # tests build an agent of the same shapes, and compiling its update is most of a short run's
@@ -127,3 +128,22 @@ if _cpu_log:
                 f"{_cpu_seconds() - cpu:.2f}\t{start:.2f}\t{time.time():.2f}\t{worker}"
                 f"\t{item.nodeid}\n"
             )
+
+
+# The fast tier (`make test-fast`): the tests listed in tests/slow_tests.txt, measured by
+# benchmarks/suite_cpu.py --write-slow, are marked slow like the ones marked by hand; a test
+# missing from the list (a new one) runs in both tiers until the list is regenerated.
+_SLOW_LIST = Path(__file__).with_name("slow_tests.txt")
+
+
+def pytest_collection_modifyitems(config, items):
+    if not _SLOW_LIST.exists():
+        return
+    listed = {
+        line.strip()
+        for line in _SLOW_LIST.read_text().splitlines()
+        if line.strip() and not line.startswith("#")
+    }
+    for item in items:
+        if item.nodeid in listed:
+            item.add_marker(pytest.mark.slow)

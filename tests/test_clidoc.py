@@ -6,6 +6,8 @@ import dataclasses
 import re
 from pathlib import Path
 
+import pytest
+
 from stackrl.algos.config import Config
 from stackrl.cli import COMMANDS, main
 from stackrl.experiments.clidoc import field_docs, render
@@ -13,6 +15,7 @@ from stackrl.experiments.clidoc import field_docs, render
 ROOT = Path(__file__).parents[1]
 
 
+@pytest.mark.golden
 def test_committed_cli_reference_is_the_generated_one():
     assert (ROOT / "docs" / "cli.md").read_text() == render(), (
         "docs/cli.md is stale: run python -m stackrl.experiments.clidoc > docs/cli.md"

@@ -56,3 +56,37 @@ def test_the_reader_refuses_a_malformed_log(tmp_path, capsys, load_benchmark):
     assert suite_cpu.main([str(tmp_path / "missing.log")]) == 2
     with pytest.raises(SystemExit):
         suite_cpu.main([str(bad), "--top", "0"])
+
+
+def test_write_slow_lists_the_tests_at_or_above_the_threshold_and_conftest_marks_them(
+    tmp_path, load_benchmark
+):
+    log = tmp_path / "cpu.log"
+    log.write_text(
+        "2.00\t1\t3\tgw0\ttests/a.py::test_x[1]\n"
+        "1.49\t1\t2\tgw0\ttests/a.py::test_x[2]\n"
+        "1.50\t1\t2\tgw1\ttests/b.py::test_y\n"
+    )
+    listed = tmp_path / "slow_tests.txt"
+    suite_cpu = load_benchmark("suite_cpu")
+    assert suite_cpu.main([str(log), "--write-slow", str(listed), "--threshold", "1.5"]) == 0
+    lines = [ln for ln in listed.read_text().splitlines() if not ln.startswith("#")]
+    assert lines == ["tests/a.py::test_x[1]", "tests/b.py::test_y"]
+    # The committed list is read by this suite's conftest: its tests carry the slow marker.
+    committed = ROOT / "tests" / "slow_tests.txt"
+    names = [ln for ln in committed.read_text().splitlines() if ln and not ln.startswith("#")]
+    one = "tests/core/test_leader_direction.py::test_jit_vmap_and_float32"
+    assert one in names and all(n.startswith("tests/") and "::" in n for n in names)
+    env = {k: v for k, v in os.environ.items() if k != "PYTEST_XDIST_WORKER"}
+    cmd = [sys.executable, "-m", "pytest", "--collect-only", "-q", "-o", "addopts=", "-p"]
+    cmd += ["no:cacheprovider"]
+    for marker, kept in [("slow", True), ("not slow", False)]:
+        done = subprocess.run(
+            [*cmd, "-m", marker, one],
+            cwd=ROOT,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
+        assert (one in done.stdout) == kept, (marker, done.stdout, done.stderr)

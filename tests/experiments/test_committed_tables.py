@@ -17,6 +17,8 @@ import pytest
 
 from stackrl.cli import main
 
+pytestmark = pytest.mark.golden  # regenerates committed results tables
+
 ROOT = Path(__file__).resolve().parents[2]
 MAIN_ENVS = (
     "InvertedPendulum-v5,HalfCheetah-v5,Swimmer-v5,InvertedDoublePendulum-v5,Reacher-v5,"
