@@ -29,6 +29,7 @@ commands:
   sweep      one run per (algo, env, seed), local processes or Ray: stackrl sweep --help
   toy        toy examples of Sec. 6.1: stackrl toy --example {1,2} --method {ddpg,sddpg,fsddpg,all}
   toy-rate   Theorem 1 constants at a toy's optimum: stackrl toy-rate --example {1,2}
+  toy-sweep  the toys' (A, B, damping) grid and its verdicts: stackrl toy-sweep --out DIR
 """
 
 
@@ -331,15 +332,21 @@ def cmd_sweep(args: list[str]) -> int:
 
 
 def cmd_toy(args: list[str]) -> int:
-    from stackrl.experiments import toys
+    from stackrl.experiments.toys.cli import cmd_toy as toy
 
-    return toys.cmd_toy(args)
+    return toy(args)
 
 
 def cmd_toy_rate(args: list[str]) -> int:
-    from stackrl.experiments import toys
+    from stackrl.experiments.toys.cli import cmd_toy_rate as toy_rate
 
-    return toys.cmd_toy_rate(args)
+    return toy_rate(args)
+
+
+def cmd_toy_sweep(args: list[str]) -> int:
+    from stackrl.experiments.toys.cli import cmd_toy_sweep as toy_sweep
+
+    return toy_sweep(args)
 
 
 COMMANDS: dict[str, Callable[[list[str]], int]] = {
@@ -352,6 +359,7 @@ COMMANDS: dict[str, Callable[[list[str]], int]] = {
     "sweep": cmd_sweep,
     "toy": cmd_toy,
     "toy-rate": cmd_toy_rate,
+    "toy-sweep": cmd_toy_sweep,
 }
 
 

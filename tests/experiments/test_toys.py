@@ -285,3 +285,27 @@ def test_bad_input_exits_2(tmp_path, capsys, args, needle):
     assert needle in err
     assert len(err.splitlines()) == 1 and "Traceback" not in err
     assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.slow
+def test_cli_toy_sweep_writes_its_tables_and_the_old_spelling_still_runs(tmp_path, capsys):
+    import subprocess
+    import sys
+
+    from stackrl.cli import main
+
+    out = tmp_path / "grid"
+    args = ["--steps", "20", "--examples", "1", "--dampings", "0.1", "--quiet", "--out", str(out)]
+    assert main(["toy-sweep", *args]) == 0
+    for name in ("sweep_runs.csv", "sweep_claims.csv", "sweep_summary.md"):
+        assert (out / name).stat().st_size > 0, name
+    runs = (out / "sweep_runs.csv").read_text().splitlines()
+    # The 4 x 5 (A, B) grid; per cell DDPG once (no L in its direction), SDDPG and FSDDPG with
+    # the target stopped and through it.
+    assert len(runs) == 1 + 4 * 5 * (1 + 2 + 2)
+    assert "wrote sweep_runs.csv" in capsys.readouterr().out
+    old = [sys.executable, "-m", "stackrl.experiments.toys"]
+    done = subprocess.run([*old, "sweep", "--help"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and "stackrl toy-sweep" in done.stdout
+    done = subprocess.run(old, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2 and "usage" in done.stderr
