@@ -18,8 +18,19 @@ def test_module_class_with_kwargs_trains_500_steps(tmp_path):
     assert main(["train", "--algo", "fstd3", *SHORT, *env, "--out", str(out)]) == 0
     rows = read_rows(out / "progress.csv")
     assert [r["step"] for r in rows] == ["250", "500"]
-    # No time limit of its own: stackrl's default TimeLimit(1000) ends evaluation episodes.
     assert float(rows[-1]["eval_return_mean"]) < 0
+    # The kwargs reach the environment, and with no time limit of its own it gets stackrl's
+    # default TimeLimit(1000), which ends evaluation episodes.
+    from stackrl.train.envs import make_env
+
+    made = make_env("tests.envs_for_tests:PointEnv", '{"target": 0.5}')
+    assert made.unwrapped.target == 0.5
+    limits = []
+    wrapper = made
+    while hasattr(wrapper, "env"):
+        limits += [wrapper._max_episode_steps] if hasattr(wrapper, "_max_episode_steps") else []
+        wrapper = wrapper.env
+    assert limits == [1000], limits
 
 
 def test_factory_function_is_accepted(tmp_path):

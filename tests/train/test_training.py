@@ -252,10 +252,21 @@ def test_truncation_bootstraps_termination_does_not():
 def test_target_noise_with_several_critic_updates_per_step_has_the_right_shapes(tmp_path):
     # Batches are (G, C, B, ...): each of the C critic updates gets its own (B, act_dim) noise.
     agent = fast_agent("td3", seed=0, critic_updates=3)
+    asked, real_sample = [], agent.buffer.sample
+
+    def sample(rng, shape, noise_dim):  # what the agent asks the buffer for, and gets
+        batch = real_sample(rng, shape, noise_dim)
+        asked.append((shape, noise_dim, np.asarray(batch.noise)))
+        return batch
+
+    agent.buffer.sample = sample
     agent.learn(1000)
-    sample = agent.buffer.sample(agent.rng, (50, 3, 100), agent.learner.noise_dim)
-    assert sample.noise.shape == (50, 3, 100, agent.learner.act_dim)
-    assert agent.state.grad_steps == 11 * 50  # bursts at steps 500, 550, ..., 1000
+    assert len(asked) == 11  # bursts at steps 500, 550, ..., 1000
+    for shape, noise_dim, noise in asked:
+        assert shape == (50, 3, 100) and noise_dim == agent.learner.act_dim
+        assert noise.shape == (50, 3, 100, agent.learner.act_dim)
+        assert not np.array_equal(noise[:, 0], noise[:, 1])  # each critic update its own draw
+    assert agent.state.grad_steps == 11 * 50
     assert np.all(np.isfinite(leaves(agent.state.critic)[0]))
 
 
