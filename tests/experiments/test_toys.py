@@ -234,6 +234,7 @@ def test_cli_toy_single_method(tmp_path):
     assert (float(rows[0]["theta"]), float(rows[0]["w"])) == (2.0, 2.0)
     want = python_simulation(2, "fsddpg", 7, 0.1, 0.1, 0.1, False)
     np.testing.assert_allclose([float(r["w"]) for r in rows], want[:, 1], rtol=1e-10)
+    np.testing.assert_allclose([float(r["theta"]) for r in rows], want[:, 0], rtol=1e-10)
     for name in ("trajectory_L", "trajectory_J", "trajectory_J_best_response", "distance"):
         assert (out / f"{name}.png").stat().st_size > 0
 
@@ -250,6 +251,12 @@ def test_cli_toy_all_methods(tmp_path):
     for method in toys.METHODS:
         per = read_rows(out / f"trajectory_{method}.csv")
         assert len(per) == 6 and list(per[0])[0] == "t"
+        # --through-target took effect: the closed forms of App. D's algebra, step by step.
+        want = python_simulation(1, method, 5, 0.1, 0.1, 1e-5, True)
+        got = [(float(r["theta"]), float(r["w"])) for r in per]
+        np.testing.assert_allclose(got, want, rtol=1e-10, err_msg=method)
+    stopped = python_simulation(1, "sddpg", 5, 0.1, 0.1, 1e-5, False)
+    assert not np.allclose(stopped, python_simulation(1, "sddpg", 5, 0.1, 0.1, 1e-5, True))
     assert (out / "distance.png").exists()
 
 
