@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import re
 import warnings
 
@@ -261,7 +262,13 @@ def test_load_sweep_and_bootstrap(sweep):
     assert data["EnvB-v0"]["td3"][-1].diverged.startswith("training diverged at step 3500")
     assert not data["EnvB-v0"]["td3"][0].diverged
     lo, hi = bootstrap_ci(np.array([1.0, 2.0, 3.0, 4.0]))
-    assert 1.0 <= lo < 2.5 < hi <= 4.0
+    # The exact percentile interval over all 4^4 resamples of the mean is (1.5, 3.5); the
+    # sample means move in steps of 0.25. Percentiles of the raw values would give
+    # (1.075, 3.925).
+    exact = np.percentile(
+        [np.mean(c) for c in itertools.product([1, 2, 3, 4], repeat=4)], [2.5, 97.5]
+    )
+    assert abs(lo - exact[0]) <= 0.25 and abs(hi - exact[1]) <= 0.25, (lo, hi, exact)
     assert bootstrap_ci(np.array([5.0])) == (5.0, 5.0)
 
 
