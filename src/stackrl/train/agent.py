@@ -342,8 +342,7 @@ class Agent:
                 f"--out={str(out)!r} already exists and is not empty; pass --resume to continue "
                 "it or choose another directory (nothing was overwritten)"
             )
-        try:
-            out.mkdir(parents=True, exist_ok=True)
+        try:  # the directory exists (attach made it to lock it): can it be written?
             probe = out / ".stackrl-write-test"
             probe.write_bytes(b"")
             probe.unlink()

@@ -100,10 +100,6 @@ class RunLock:
         """The environment that lets a child process adopt this lock (pass ``fd`` to it)."""
         return {**os.environ, INHERIT_ENV: str(self._fd)}
 
-    @property
-    def held(self) -> bool:
-        return self._fd is not None
-
     def release(self) -> None:
         if self._fd is None:
             return
