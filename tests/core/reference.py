@@ -168,6 +168,9 @@ def _dense_leader_matrices(objective_fn, loss_fn, leader, follower, curvature, r
     return gx, gy, k1, k2
 
 
+_LEADER_MATS: dict = {}  # (functions, id of the point, curvature) -> (θ, w, matrices)
+
+
 def reference_leader_direction(
     objective_fn,
     residual_fn,
@@ -183,19 +186,25 @@ def reference_leader_direction(
 ):
     """``D = ∇θJ - K1 (K2 + λI)^-1 ∇wJ`` from dense matrices; the follower loss is
     ``mean r²`` unless ``loss_fn`` is given (then Hessian curvature only)."""
-    if loss_fn is None:
+    curvature_of_mats = "hessian" if curvature == "none" else curvature
+    # The matrices depend on the functions, the point and the curvature only: a test that
+    # checks several solvers or dampings on one problem forms (and compiles) them once.
+    key = (objective_fn, residual_fn, loss_fn, id(theta), id(w), curvature_of_mats)
+    hit = _LEADER_MATS.get(key)
+    if hit is not None and hit[0] is theta and hit[1] is w:
+        (gt, gw, k1, k2), ut = hit[2]
+    else:
+        mse = loss_fn
+        if mse is None:
 
-        def loss_fn(t, w_):
-            return jnp.mean(residual_fn(t, w_) ** 2)
+            def mse(t, w_):
+                return jnp.mean(residual_fn(t, w_) ** 2)
 
-    (gt, gw, k1, k2), ut = dense_leader_matrices(
-        objective_fn,
-        loss_fn,
-        theta,
-        w,
-        "hessian" if curvature == "none" else curvature,
-        residual_fn,
-    )
+        mats = dense_leader_matrices(objective_fn, mse, theta, w, curvature_of_mats, residual_fn)
+        if len(_LEADER_MATS) >= 64:
+            _LEADER_MATS.pop(next(iter(_LEADER_MATS)))
+        _LEADER_MATS[key] = (theta, w, mats)
+        (gt, gw, k1, k2), ut = mats
     if curvature == "none":
         return ut(jnp.asarray(gt))
     if solver == "block":

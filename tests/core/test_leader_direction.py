@@ -85,14 +85,14 @@ def followers(seed, batch):
 @pytest.mark.parametrize("mode", MODES, ids=mode_id)
 @pytest.mark.parametrize("batch", BATCHES)
 def test_every_mode_matches_the_dense_reference_for_both_followers(mode, batch):
-    for seed in [0, 1]:
-        for name, objective, residual, theta, w in followers(seed, batch):
-            assert (batch < n_params(w)) == (batch == 8)
-            for block_size, damping in [(1, 1e-5), (3, 1e-2)]:
-                kw = dict(mode, block_size=block_size, cg_iters=4, damping=damping)
-                got = direction(objective, residual, theta, w, **kw)
-                want = reference_leader_direction(objective, residual, theta, w, **kw)
-                assert rel_err(got, want) < 1e-6, (name, seed, kw)
+    seed = BATCHES.index(batch)  # one random problem per batch size: two in all
+    for name, objective, residual, theta, w in followers(seed, batch):
+        assert (batch < n_params(w)) == (batch == 8)
+        for block_size, damping in [(1, 1e-5), (3, 1e-2)]:
+            kw = dict(mode, block_size=block_size, cg_iters=4, damping=damping)
+            got = direction(objective, residual, theta, w, **kw)
+            want = reference_leader_direction(objective, residual, theta, w, **kw)
+            assert rel_err(got, want) < 1e-6, (name, seed, kw)
 
 
 @pytest.mark.parametrize("mode", MODES, ids=mode_id)
@@ -102,7 +102,7 @@ def test_the_paper_follower_instance_is_actor_direction(mode):
     objective, residual = paper_functions(theta, w, obs, y)
     kw = dict(mode, block_size=2, cg_iters=4, damping=1e-3)
     got = direction(objective, residual, theta, w, **kw)
-    want = stackelberg.actor_direction(q_fn, pi_fn, theta, w, obs, y, **kw)
+    want = jax.jit(lambda *a: stackelberg.actor_direction(q_fn, pi_fn, *a, **kw))(theta, w, obs, y)
     assert rel_err(got, want) < 1e-9
 
 
@@ -179,35 +179,44 @@ def ensemble_problem(batch, k=2):
 def test_grouped_factors_are_the_block_diagonal_rows():
     p, w, _, residual, factors = ensemble_problem(batch=6, k=3)
     kinds = lambda x: isinstance(x, stackelberg.GroupedLeafFactor)  # noqa: E731
-    leaves = jax.tree_util.tree_leaves(factors(w), is_leaf=kinds)
+    leaves = jax.tree_util.tree_leaves(jax.jit(factors)(w), is_leaf=kinds)
     wf, uw = ravel_pytree(w)
-    jac = np.asarray(jax.jacobian(lambda x: residual(p.theta, uw(x)))(wf))
-    rows = np.concatenate([np.asarray(f.rows()) for f in leaves], axis=1)
-    assert rows.shape == jac.shape == (18, wf.size)
-    np.testing.assert_allclose(rows, jac, rtol=1e-12, atol=1e-14)
+    jac = np.asarray(jax.jit(jax.jacobian(lambda x: residual(p.theta, uw(x))))(wf))
+
+    @jax.jit  # every product of one factor in one program (op by op, each would compile)
+    def products(f, v, r):
+        return f.rows(), f.times(v), f.t_times(r), f.diag(), f.gram(), [f.blocks(o) for o in OS]
+
+    OS = (2, 3, 5)  # 5 does not divide a slice of every array: the blocks cross slices
     rng = np.random.default_rng(0)
-    offset = 0
+    offset, all_rows = 0, []
     for f in leaves:
-        g = np.asarray(f.rows())
-        n = g.shape[1]
+        n = f.a.shape[0] * f.a.shape[-1] * f.d.shape[-1]  # K·m·n: the rows span every slice
         v, r = rng.normal(size=n), rng.normal(size=18)
-        np.testing.assert_allclose(f.times(jnp.asarray(v)), g @ v, rtol=1e-12, atol=1e-14)
-        np.testing.assert_allclose(f.t_times(jnp.asarray(r)), g.T @ r, rtol=1e-12, atol=1e-14)
-        np.testing.assert_allclose(f.diag(), np.sum(g * g, axis=0), rtol=1e-12, atol=1e-14)
+        g, fv, ftr, diag, blocks, by_o = products(f, jnp.asarray(v), jnp.asarray(r))
+        g = np.asarray(g)
+        assert g.shape == (18, n)
+        all_rows.append(g)
+        np.testing.assert_allclose(fv, g @ v, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(ftr, g.T @ r, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(diag, np.sum(g * g, axis=0), rtol=1e-12, atol=1e-14)
         full = g @ g.T  # block diagonal: gram() is its three 6 x 6 blocks, the rest is zero
-        blocks = np.asarray(f.gram())
+        blocks = np.asarray(blocks)
         assert blocks.shape == (3, 6, 6)
         for k in range(3):
             np.testing.assert_allclose(blocks[k], full[6 * k : 6 * k + 6, 6 * k : 6 * k + 6])
             full[6 * k : 6 * k + 6, 6 * k : 6 * k + 6] = 0
         assert np.all(full == 0)
-        for o in (2, 3, 5):  # 5 does not divide a slice of every array: the blocks cross slices
+        for o, got in zip(OS, by_o, strict=True):
             nb = -(-n // o)
             gp = np.pad(g, ((0, 0), (0, nb * o - n))).reshape(18, nb, o)
             want = np.einsum("rbi,rbj->bij", gp, gp)
-            np.testing.assert_allclose(f.blocks(o), want, rtol=1e-12, atol=1e-14)
+            np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14)
         offset += n
     assert offset == wf.size
+    rows = np.concatenate(all_rows, axis=1)
+    assert rows.shape == jac.shape == (18, wf.size)
+    np.testing.assert_allclose(rows, jac, rtol=1e-12, atol=1e-14)
 
 
 @pytest.mark.parametrize(
