@@ -25,6 +25,7 @@ commands:
   list       list algorithms and hyper-parameter presets
   plot       plot one run or a sweep: stackrl plot RUN_DIR|SWEEP_DIR [--out DIR]
   table      Markdown tables (final/best return, IQM) of a sweep: stackrl table SWEEP_DIR
+  compare    verdicts of method against base by fixed rules: stackrl compare DIR... --pair X:B
   time       seconds per episode of each algorithm: stackrl time --algos A,B --envs X
   sweep      one run per (algo, env, seed), local processes or Ray: stackrl sweep --help
   toy        toy examples of Sec. 6.1: stackrl toy --example {1,2} --method {ddpg,sddpg,fsddpg,all}
@@ -319,6 +320,40 @@ def cmd_table(args: list[str]) -> int:
     return 0
 
 
+def cmd_compare(args: list[str]) -> int:
+    from stackrl.experiments.compare import __doc__ as doc
+
+    parser = argparse.ArgumentParser(
+        prog="stackrl compare",
+        description=doc.split("\n\n")[0],
+        epilog=doc.split("\n\n", 2)[2],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("sweeps", nargs="+", help="sweep folders DIR/ENV/ALGO/seed-S, merged")
+    parser.add_argument(
+        "--pair", action="append", default=[], help="METHOD:BASE (repeat for several)"
+    )
+    parser.add_argument("--steps", type=int, default=None, help="budget a run must reach")
+    parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
+    parser.add_argument("--out", default=None, help="also write the Markdown to this file")
+    ns = parser.parse_args(args)
+    if ns.steps is not None and ns.steps < 1:
+        raise UsageError(f"--steps={ns.steps}: must be an integer >= 1")
+    if ns.reps < 10:
+        raise UsageError(f"--reps={ns.reps}: must be an integer >= 10")
+    from pathlib import Path
+
+    from stackrl.experiments.compare import compare_sweeps, parse_pair
+    from stackrl.train.files import atomic_write_bytes
+
+    pairs = [parse_pair(p) for p in ns.pair]
+    text = compare_sweeps([Path(s) for s in ns.sweeps], pairs, ns.steps, ns.reps)
+    if ns.out is not None:
+        atomic_write_bytes(Path(ns.out), text.encode())
+    print(text, end="")
+    return 0
+
+
 def cmd_time(args: list[str]) -> int:
     from stackrl.experiments.timing import cmd_time as run
 
@@ -355,6 +390,7 @@ COMMANDS: dict[str, Callable[[list[str]], int]] = {
     "list": cmd_list,
     "plot": cmd_plot,
     "table": cmd_table,
+    "compare": cmd_compare,
     "time": cmd_time,
     "sweep": cmd_sweep,
     "toy": cmd_toy,

@@ -325,18 +325,14 @@ def run_scores(run: Run) -> tuple[float, float]:
     return float(returns[-1]), float(returns.max())
 
 
-def table_sweep(
-    root: Path,
-    steps: int | None = None,
-    reps: int = 2000,
-    baseline: str = "td3",
-    envs: Sequence[str] | None = None,
-) -> str:
-    """Markdown: final and best return per (env, algo), mean ± std over complete seeds and the
-    95% bootstrap interval of the mean; then the aggregate IQM normalized by ``baseline``.
-    Only the environments ``envs`` if given."""
-    data = load_sweep(root, envs)
-    lines: list[str] = []
+def scored_runs(
+    data: dict[str, dict[str, list[Run]]], steps: int | None = None
+) -> tuple[dict[str, dict[str, list[Run]]], list[str], dict[tuple[str, str], list[Run]]]:
+    """The runs that are scored at the budget (``steps``; default: per environment, the largest
+    last step of any of its runs), each cut to its evaluations up to the budget: a run that
+    reached it, or one that diverged (on its last evaluation before it did). Returns those
+    ``{env: {algo: runs}}``, the incomplete runs as ``"ENV/ALGO/seed-S (last/budget)"``, and
+    the runs that diverged before any evaluation, by ``(env, algo)``."""
     complete: dict[str, dict[str, list[Run]]] = {}
     incomplete: list[str] = []
     unscored: dict[tuple[str, str], list[Run]] = {}  # diverged before any evaluation
@@ -356,6 +352,22 @@ def table_sweep(
                     incomplete.append(f"{env}/{algo}/seed-{r.seed} ({r.last_step}/{budget})")
             if done:
                 complete.setdefault(env, {})[algo] = done
+    return complete, incomplete, unscored
+
+
+def table_sweep(
+    root: Path,
+    steps: int | None = None,
+    reps: int = 2000,
+    baseline: str = "td3",
+    envs: Sequence[str] | None = None,
+) -> str:
+    """Markdown: final and best return per (env, algo), mean ± std over complete seeds and the
+    95% bootstrap interval of the mean; then the aggregate IQM normalized by ``baseline``.
+    Only the environments ``envs`` if given."""
+    data = load_sweep(root, envs)
+    lines: list[str] = []
+    complete, incomplete, unscored = scored_runs(data, steps)
     if not complete and not unscored:
         raise ConfigError(f"{root}: no run reached its budget yet; nothing to tabulate")
     algos = _algo_order({a for e in complete.values() for a in e} | {a for _, a in unscored})
