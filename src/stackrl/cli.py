@@ -336,18 +336,26 @@ def cmd_compare(args: list[str]) -> int:
     parser.add_argument("--steps", type=int, default=None, help="budget a run must reach")
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
     parser.add_argument("--out", default=None, help="also write the Markdown to this file")
+    parser.add_argument(
+        "--envs", default=None, help="comma-separated environments to judge (default: all)"
+    )
     ns = parser.parse_args(args)
     if ns.steps is not None and ns.steps < 1:
         raise UsageError(f"--steps={ns.steps}: must be an integer >= 1")
     if ns.reps < 10:
         raise UsageError(f"--reps={ns.reps}: must be an integer >= 10")
+    envs = None
+    if ns.envs is not None:
+        envs = [e.strip() for e in ns.envs.split(",") if e.strip()]
+        if not envs:
+            raise UsageError(f"--envs={ns.envs!r}: give one environment id or more, A,B")
     from pathlib import Path
 
     from stackrl.experiments.compare import compare_sweeps, parse_pair
     from stackrl.train.files import atomic_write_bytes
 
     pairs = [parse_pair(p) for p in ns.pair]
-    text = compare_sweeps([Path(s) for s in ns.sweeps], pairs, ns.steps, ns.reps)
+    text = compare_sweeps([Path(s) for s in ns.sweeps], pairs, ns.steps, ns.reps, envs)
     if ns.out is not None:
         atomic_write_bytes(Path(ns.out), text.encode())
     print(text, end="")

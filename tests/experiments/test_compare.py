@@ -83,8 +83,10 @@ def test_one_seed_gets_no_verdict(tmp_path, roots):
     text = compare_sweeps([base, new], [("x", "td3")], reps=200)
     part = text.split("### x against td3", 1)[1]
     row = next(ln for ln in part.splitlines() if ln.startswith("| EnvD-v0 "))
-    assert row.endswith("| n/a (needs 2 seeds each) |")
-    assert "over 3," in summary(text, "x", "td3")[2]  # D is not in the aggregate
+    assert row.endswith("| not judged (x: 1 scored seed; td3: 1 scored seed) |")
+    assert summary(text, "x", "td3")[3] == "n/a (not judged: EnvD-v0)"  # no aggregate
+    text = compare_sweeps([base, new], [("x", "td3")], reps=200, envs=["EnvA-v0", "EnvB-v0"])
+    assert "over 2 environments" in summary(text, "x", "td3")[2] and "EnvD" not in text
 
 
 @pytest.mark.parametrize(
@@ -95,6 +97,10 @@ def test_one_seed_gets_no_verdict(tmp_path, roots):
         (["--pair", "x:"], "--pair='x:': must be METHOD:BASE"),
         (["--pair", "z:td3"], "--pair=z:td3: z has no runs in"),
         ([], "no --pair given"),
+        (["--pair", "x : x"], "--pair='x : x': must be METHOD:BASE"),
+        (["--pair", "x:td3", "--pair", "x:td3"], "--pair=x:td3 is given twice"),
+        (["--pair", "x:td3", "--envs", "EnvZ-v0"], "--envs: EnvZ-v0 has no runs in"),
+        (["--pair", "x:td3", "--envs", ","], "--envs=',': give one environment id or more"),
         (["--pair", "x:td3", "--steps", "0"], "--steps=0: must be an integer >= 1"),
         (["--pair", "x:td3", "--reps", "5"], "--reps=5: must be an integer >= 10"),
     ],
@@ -123,3 +129,61 @@ def test_cli_writes_what_it_prints(roots, capsys, tmp_path):
     assert main(args) == 0
     printed = capsys.readouterr().out
     assert printed == out.read_text() and "| y | td3 |" in printed
+
+
+def test_beating_overall_with_one_environment_behind_does_not_pay_off(roots):
+    # z is far ahead on A and B and a little behind on C: it beats td3, but does not pay off.
+    base, new = roots
+    for env, finals in {"EnvA-v0": [400, 410, 390], "EnvB-v0": [30, 31, 29]}.items():
+        for seed, final in enumerate(finals):
+            write_run(new / env / "z" / f"seed-{seed}", final)
+    for seed, final in enumerate([45, 46, 44]):
+        write_run(new / "EnvC-v0" / "z" / f"seed-{seed}", final)
+    z = summary(compare_sweeps([base, new], [("z", "td3")], reps=500), "z", "td3")
+    assert z[3] == "beats" and z[5] == "EnvC-v0" and z[7] == "no"
+
+
+def test_the_difference_interval_has_the_width_of_a_95_percent_interval():
+    # For a large sample the percentile bootstrap of a mean is the normal interval:
+    # half-width 1.96 s / sqrt(n) (a 50% interval would be 0.67 s / sqrt(n)).
+    x = np.random.default_rng(2).normal(size=400)
+    d, lo, hi = difference_ci(x, np.zeros(3), reps=4000)
+    want = 1.96 * x.std(ddof=1) / np.sqrt(x.size)
+    assert (hi - lo) / 2 == pytest.approx(want, rel=0.1)
+    assert (lo + hi) / 2 == pytest.approx(d, abs=0.2 * want)
+
+
+def test_seeds_divergence_budget_and_a_base_below_random(roots):
+    base, new = roots
+    # EnvA: x has a fourth seed and td3 a run cut by --steps; EnvB: one x seed diverged
+    # before evaluating (listed, and not scored); EnvC: td3 below random there.
+    write_run(new / "EnvA-v0" / "x" / "seed-3", 205.0)
+    write_run(new / "EnvB-v0" / "x" / "seed-5", 1.0, steps=[5000])
+    (new / "EnvB-v0" / "x" / "seed-5.log").write_text(
+        "stackrl train: training diverged at step 700: the critic loss is nan\n"
+    )
+    lines = ["env,random_return", "EnvA-v0,0.0", "EnvB-v0,-50.0", "EnvC-v0,60.0"]
+    (new / "random_returns.csv").write_text("\n".join(lines) + "\n")
+    (base / "random_returns.csv").unlink()  # R_random from the second folder
+    text = compare_sweeps([base, new], [("x", "td3")], steps=4000, reps=300)
+    part = text.split("### x against td3", 1)[1]
+    row_a = next(ln for ln in part.splitlines() if ln.startswith("| EnvA-v0 "))
+    assert "201.2 ± 8.5 (n=4)" in row_a  # 200, 210, 190, 205
+    assert "Diverged before their first evaluation (not scored): EnvB-v0/x/seed-5" in text
+    x = summary(text, "x", "td3")
+    assert "over 2 environments, 3 seeds (left out, the base not above random: EnvC-v0)" in x[2]
+    assert x[5] == "EnvC-v0"  # still judged per environment
+    # the same runs cut at 3000 steps: every curve is 3/4 of its final there
+    cut = compare_sweeps([base, new], [("x", "td3")], steps=3000, reps=300)
+    row = next(ln for ln in cut.split("### x against", 1)[1].splitlines() if "EnvA-v0" in ln)
+    assert "150.9 ± 6.4 (n=4)" in row and "75.0 ± 7.5 (n=3)" in row
+
+
+def test_both_algorithms_in_one_folder_and_a_non_finite_return(roots):
+    base, new = roots
+    (new / "random_returns.csv").write_text((base / "random_returns.csv").read_text())
+    text = compare_sweeps([new], [("x", "y")], reps=200)
+    assert summary(text, "x", "y")[5] == "EnvB-v0, EnvC-v0"  # x < y on B and C; A equal
+    write_run(new / "EnvC-v0" / "y" / "seed-3", float("nan"))
+    with pytest.raises(ConfigError, match="EnvC-v0/y/seed-3: its final evaluation return is nan"):
+        compare_sweeps([new], [("x", "y")], reps=200)

@@ -7,25 +7,31 @@ Each ``X:B`` pair is judged on the final return (a run's last evaluation at the 
 are scored as in ``stackrl table``: a run that reached the budget, or that diverged, on its
 last evaluation before it did):
 
-* per environment where both have scored runs (two seeds or more each): X is **ahead** of B
-  where the 95% percentile-bootstrap interval of the difference of mean final returns
-  (seeds resampled within each algorithm) lies above 0, **behind** where it lies below 0,
-  **level** otherwise;
-* over those environments: X's final returns normalised per environment by B,
-  ``(R - R_random) / (mean R_B - R_random)``, aggregated by the interquartile mean (rliable,
-  stratified bootstrap, 95% interval). X **beats** B where the interval lies above 1, is
-  **worse** where it lies below 1, and **level** otherwise;
+* per environment where either has runs: X is **ahead** of B where the 95%
+  percentile-bootstrap interval of the difference of mean final returns (seeds resampled
+  within each algorithm) lies above 0, **behind** where it lies below 0, **level** otherwise;
+  an environment with fewer than two scored seeds of either (a run that diverged before its
+  first evaluation is not scored) is **not judged**, and says why;
+* over the environments, only when every one is judged (``--envs`` picks them): X's final
+  returns normalised per environment by B, ``(R - R_random) / (mean R_B - R_random)``,
+  aggregated by the interquartile mean (rliable, stratified bootstrap, 95% interval) of X's
+  lowest seeds up to the fewest it has on any of them. X **beats** B where the interval lies
+  above 1, is **worse** where it lies below 1, and **level** otherwise. An environment where B
+  is not above random cannot be normalised: it is left out of the IQM, and the verdict says so;
 * X **pays off** against B where it beats B with no environment behind.
 
-The sweep folders are merged: an (environment, algorithm) must have its runs in one of them.
-``R_random`` comes from the first folder whose random_returns.csv has every environment
-needed, else it is computed into the first folder's (as ``stackrl table`` does).
+With two or three seeds a side the bootstrap interval is narrow for what it knows (a sample
+of two has three resampled means): read such verdicts with that in mind. A non-finite final
+return is refused. The sweep folders are merged: an (environment, algorithm) must have its
+runs in one of them. ``R_random`` comes from the first folder whose random_returns.csv has
+every environment needed, else it is computed into the first folder's (as ``stackrl table``
+does).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -44,13 +50,13 @@ from stackrl.experiments.report import (
 
 def parse_pair(text: str) -> tuple[str, str]:
     """``"X:B"`` -> ``(X, B)``; a one-line error says what is allowed."""
-    parts = text.split(":")
-    if len(parts) != 2 or not all(p.strip() for p in parts) or parts[0] == parts[1]:
+    parts = [p.strip() for p in text.split(":")]
+    if len(parts) != 2 or not all(parts) or parts[0] == parts[1]:
         raise ConfigError(
             f"--pair={text!r}: must be METHOD:BASE, two different algorithm names "
             "(e.g. std3-td:td3-live)"
         )
-    return parts[0].strip(), parts[1].strip()
+    return parts[0], parts[1]
 
 
 def merge_sweeps(roots: Sequence[Path]) -> dict[str, dict[str, list[Run]]]:
@@ -103,49 +109,81 @@ def _random_returns(roots: Sequence[Path], envs: list[str]) -> dict[str, float]:
     return load_random_returns(Path(roots[0]), envs)
 
 
+def _finals(runs: list[Run]) -> np.ndarray:
+    vals = np.array([run_scores(r)[0] for r in runs])
+    for r, v in zip(runs, vals, strict=True):
+        if not np.isfinite(v):
+            raise ConfigError(
+                f"{r.env}/{r.algo}/seed-{r.seed}: its final evaluation return is {v}; "
+                "a return must be finite to be compared"
+            )
+    return vals
+
+
 def compare_pair(
+    data: dict[str, dict[str, list[Run]]],
     complete: dict[str, dict[str, list[Run]]],
+    unscored: dict[tuple[str, str], list[Run]],
     method: str,
     base: str,
-    rand: dict[str, float],
+    random_of: Callable[[list[str]], dict[str, float]],
     reps: int = 2000,
 ) -> dict:
-    """The per-environment and aggregate verdicts of ``method`` against ``base``."""
-    rows, envs = [], []
-    for env in sorted(complete):
-        runs_x, runs_b = complete[env].get(method, []), complete[env].get(base, [])
-        if not runs_x or not runs_b:
-            continue
-        fx = np.array([run_scores(r)[0] for r in runs_x])
-        fb = np.array([run_scores(r)[0] for r in runs_b])
-        row = dict(env=env, x=fx, b=fb, diff=float(fx.mean() - fb.mean()), lo=math.nan)
-        row.update(hi=math.nan, verdict="n/a (needs 2 seeds each)")
-        if fx.size >= 2 and fb.size >= 2:
-            row["diff"], row["lo"], row["hi"] = difference_ci(fx, fb, reps)
+    """The per-environment and aggregate verdicts of ``method`` against ``base``: one row per
+    environment where either has runs; the aggregate only when every such environment is
+    judged. ``random_of(envs)`` gives the random policy's returns, asked only for an aggregate."""
+    rows, judged = [], []
+    for env in sorted(e for e in data if method in data[e] or base in data[e]):
+        row = dict(env=env, x=None, b=None, diff=math.nan, lo=math.nan, hi=math.nan)
+        missing = []
+        for algo in (method, base):
+            lost = len(unscored.get((env, algo), []))
+            n = len(complete.get(env, {}).get(algo, []))
+            if n < 2:
+                why = f"{algo}: {n} scored seed{'s' if n != 1 else ''}"
+                missing.append(why + (f", {lost} diverged before evaluating" if lost else ""))
+        if complete.get(env, {}).get(method):
+            row["x"] = _finals(complete[env][method])
+        if complete.get(env, {}).get(base):
+            row["b"] = _finals(complete[env][base])
+        if missing:
+            row["verdict"] = "not judged (" + "; ".join(missing) + ")"
+        else:
+            row["diff"], row["lo"], row["hi"] = difference_ci(row["x"], row["b"], reps)
             row["verdict"] = side(row["lo"], row["hi"], 0.0, "ahead", "behind")
-            envs.append(env)
+            judged.append(env)
         rows.append(row)
-    out = dict(method=method, base=base, rows=rows, envs=envs, iqm=math.nan)
-    out.update(lo=math.nan, hi=math.nan, verdict="n/a (no environment with 2 seeds each)")
-    if envs:
-        n = min(len(complete[e][method]) for e in envs)  # rliable: a (runs, tasks) matrix
-        cols = []
-        for env in envs:
-            zero = rand[env]
-            unit = np.mean([run_scores(r)[0] for r in complete[env][base]]) - zero
-            unit = unit if abs(unit) > 1e-9 else 1e-9
-            vals = np.array([run_scores(r)[0] for r in complete[env][method][:n]])
-            cols.append((vals - zero) / unit)
-        point, interval = _iqm({method: np.stack(cols, axis=1)}, reps)
-        out["iqm"], (out["lo"], out["hi"]) = point[method], interval[method]
-        out["seeds"] = n
-        out["verdict"] = side(out["lo"], out["hi"], 1.0, "beats", "worse")
+    out = dict(method=method, base=base, rows=rows, envs=[], iqm=math.nan, lo=math.nan)
+    out.update(hi=math.nan, left_out=[])
+    not_judged = [r["env"] for r in rows if r["env"] not in judged]
+    if not rows:
+        out["verdict"] = "n/a (no environment has runs of either)"
+    elif not_judged:
+        out["verdict"] = "n/a (not judged: " + ", ".join(not_judged) + ")"
+    else:
+        # (R - R_random) / (mean R_B - R_random) is a score only where B is above random.
+        rand = random_of(judged)
+        units = {e: float(np.mean(_finals(complete[e][base])) - rand[e]) for e in judged}
+        out["left_out"] = [e for e in judged if not units[e] > 1e-9]
+        out["envs"] = envs = [e for e in judged if e not in out["left_out"]]
+        if not envs:
+            out["verdict"] = "n/a (the base is not above random on any environment)"
+        else:
+            # rliable takes a (runs, tasks) matrix: X's lowest seeds up to its fewest.
+            n = min(len(complete[e][method]) for e in envs)
+            cols = [(_finals(complete[e][method][:n]) - rand[e]) / units[e] for e in envs]
+            point, interval = _iqm({method: np.stack(cols, axis=1)}, reps)
+            out["iqm"], (out["lo"], out["hi"]) = point[method], interval[method]
+            out["seeds"] = n
+            out["verdict"] = side(out["lo"], out["hi"], 1.0, "beats", "worse")
     behind = [r["env"] for r in rows if r["verdict"] == "behind"]
     out["pays_off"] = out["verdict"] == "beats" and not behind
     return out
 
 
-def _fmt(vals: np.ndarray) -> str:
+def _fmt(vals: np.ndarray | None) -> str:
+    if vals is None:
+        return "–"
     spread = f" ± {vals.std(ddof=1):.1f}" if vals.size > 1 else ""
     return f"{vals.mean():.1f}{spread} (n={vals.size})"
 
@@ -155,12 +193,27 @@ def compare_sweeps(
     pairs: Sequence[tuple[str, str]],
     steps: int | None = None,
     reps: int = 2000,
+    envs: Sequence[str] | None = None,
 ) -> str:
-    """Markdown: a summary line per pair, then each pair's per-environment table."""
+    """Markdown: a summary line per pair, then each pair's per-environment table. Only the
+    environments ``envs`` if given."""
     if not pairs:
         raise ConfigError("no --pair given: name at least one METHOD:BASE")
+    seen = set()
+    for pair in pairs:
+        if pair in seen:
+            raise ConfigError(f"--pair={pair[0]}:{pair[1]} is given twice: give each pair once")
+        seen.add(pair)
     data = merge_sweeps(roots)
-    complete, incomplete, _ = scored_runs(data, steps)
+    if envs is not None:
+        absent = [e for e in envs if e not in data]
+        if absent:
+            raise ConfigError(
+                f"--envs: {', '.join(absent)} has no runs in {', '.join(map(str, roots))} "
+                f"(environments there: {', '.join(sorted(data)) or 'none'})"
+            )
+        data = {e: data[e] for e in envs}
+    complete, incomplete, unscored = scored_runs(data, steps)
     known = {a for algos in data.values() for a in algos}
     for method, base in pairs:
         for algo in (method, base):
@@ -170,16 +223,11 @@ def compare_sweeps(
                     f"--pair={method}:{base}: {algo} has no runs in "
                     f"{', '.join(map(str, roots))} (algorithms there: {have})"
                 )
-    needed = sorted(  # the environments of some aggregate: two scored seeds each
-        {
-            e
-            for e in complete
-            for m, b in pairs
-            if len(complete[e].get(m, [])) >= 2 and len(complete[e].get(b, [])) >= 2
-        }
-    )
-    rand = _random_returns(roots, needed) if needed else {}
-    results = [compare_pair(complete, m, b, rand, reps) for m, b in pairs]
+
+    def random_of(needed: list[str]) -> dict[str, float]:  # read (or computed) when needed
+        return _random_returns(roots, needed)
+
+    results = [compare_pair(data, complete, unscored, m, b, random_of, reps) for m, b in pairs]
     budget = f"{steps} steps" if steps else "each environment's longest run"
     lines = [
         f"### Verdicts (final return at the budget: {budget}; decision rules in "
@@ -192,12 +240,14 @@ def compare_sweeps(
     for res in results:
         by = {v: [r["env"] for r in res["rows"] if r["verdict"] == v] for v in ("ahead", "behind")}
         level = [r["env"] for r in res["rows"] if r["verdict"] == "level"]
-        iqm = (
-            f"{res['iqm']:.3f} [{res['lo']:.3f}, {res['hi']:.3f}] over {len(res['envs'])}, "
-            f"{res['seeds']} seeds"
-            if res["envs"]
-            else "–"
-        )
+        iqm = "–"
+        if res["envs"]:
+            iqm = (
+                f"{res['iqm']:.3f} [{res['lo']:.3f}, {res['hi']:.3f}] over "
+                f"{len(res['envs'])} environments, {res['seeds']} seeds"
+            )
+            if res["left_out"]:
+                iqm += f" (left out, the base not above random: {', '.join(res['left_out'])})"
         lines.append(
             f"| {res['method']} | {res['base']} | {iqm} | {res['verdict']} | "
             f"{', '.join(by['ahead']) or '–'} | {', '.join(by['behind']) or '–'} | "
@@ -212,15 +262,20 @@ def compare_sweeps(
             "|---|---|---|---|---|",
         ]
         for r in res["rows"]:
-            ci = f" [{r['lo']:.1f}, {r['hi']:.1f}]" if not math.isnan(r["lo"]) else ""
+            diff = "–" if math.isnan(r["lo"]) else f"{r['diff']:.1f} [{r['lo']:.1f}, {r['hi']:.1f}]"
             lines.append(
-                f"| {r['env']} | {_fmt(r['x'])} | {_fmt(r['b'])} | {r['diff']:.1f}{ci} "
-                f"| {r['verdict']} |"
+                f"| {r['env']} | {_fmt(r['x'])} | {_fmt(r['b'])} | {diff} | {r['verdict']} |"
             )
-        if not res["rows"]:
-            lines.append("| (no environment has scored runs of both) | | | | |")
     mentioned = {a for p in pairs for a in p}
     left = [i for i in incomplete if i.split("/")[1] in mentioned]
     if left:
         lines += ["", "Incomplete runs (left out; last step / budget): " + ", ".join(left)]
+    early = [
+        f"{env}/{algo}/seed-{r.seed} ({r.diverged.split(':')[0]})"
+        for (env, algo), runs in sorted(unscored.items())
+        if algo in mentioned
+        for r in runs
+    ]
+    if early:
+        lines += ["", "Diverged before their first evaluation (not scored): " + ", ".join(early)]
     return "\n".join(lines) + "\n"

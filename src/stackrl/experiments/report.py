@@ -519,7 +519,8 @@ def _iqm(scores: dict[str, np.ndarray], reps: int):
         from rliable import metrics
     except ImportError:
         raise ConfigError(
-            "stackrl table needs rliable for the aggregate IQM: pip install 'stackrl[report]'"
+            "the aggregate IQM (stackrl table, stackrl compare) needs rliable: "
+            "pip install 'stackrl[report]'"
         ) from None
 
     def aggregate(x):
