@@ -129,7 +129,8 @@ def test_kills_and_stops_at_random_moments_then_resume_ends_like_an_uninterrupte
     from stackrl.train.checkpoint import read as read_checkpoint
     from tests.train.helpers import read_rows
 
-    steps = 5000
+    # 11 rows of 500 steps: room for the worst case of the plan below (see `wanted`).
+    steps = 5500
     straight = tmp_path / "straight"
     subprocess.run(_train_cmd(straight, steps, algo), check=True, capture_output=True, timeout=300)
 
@@ -142,8 +143,10 @@ def test_kills_and_stops_at_random_moments_then_resume_ends_like_an_uninterrupte
             return 0
 
     rng = random.Random(1234)
-    # Each attempt moves the run on by at most two rows (500 steps each) and a short sleep, so
-    # the first four signals land well before the end (a stop at step 5000 would be no stop).
+    # An attempt waits for `wanted` rows (500 steps each), then a random time that never runs
+    # past the next row, so it moves the run on by at most three rows (a SIGKILL's wanted is
+    # at most two ahead): the first four signals come by row 10 of 11, while the run still
+    # trains, however fast the machine (a stop at the last step would be no stop).
     plan = [signal.SIGTERM, signal.SIGKILL, signal.SIGINT, signal.SIGKILL, signal.SIGKILL]
     sent = []
     for _ in range(12):
@@ -167,7 +170,10 @@ def test_kills_and_stops_at_random_moments_then_resume_ends_like_an_uninterrupte
             deadline = time.monotonic() + 120
             while proc.poll() is None and rows_written() < wanted and time.monotonic() < deadline:
                 time.sleep(0.02)
-            time.sleep(rng.uniform(0.0, 0.4) if wanted > before else rng.uniform(0.5, 2.0))
+            pause = rng.uniform(0.0, 0.4) if wanted > before else rng.uniform(0.5, 2.0)
+            until = time.monotonic() + pause
+            while proc.poll() is None and rows_written() <= wanted and time.monotonic() < until:
+                time.sleep(0.01)
             if proc.poll() is None:
                 proc.send_signal(sig)
                 _, err = proc.communicate(timeout=120)

@@ -581,21 +581,28 @@ class Agent:
             # Between episodes: the next reset draws from the env's RNG, saved as it was.
             self.env.reset(seed=self.cfg.seed)
             envs.set_rng_state(self.env, snap.get("env_rng"))
-        elif snap["env"] is not None:
-            self.env.reset(seed=self.cfg.seed)
-            envs.restore(self.env, snap["env"])
-            self.obs = snap["obs"]
-            self.episode_return = loop["episode_return"]
-            self.episode_length = loop["episode_length"]
-        elif snap["obs"] is not None:
-            # No snapshot of this environment type: the interrupted episode is restarted.
-            print(
-                f"stackrl: resuming at step {self.step}: {self.cfg.env} has no state snapshot, "
-                "so the interrupted training episode restarts",
-                file=sys.stderr,
-            )
-            self.env.reset(seed=self.cfg.seed + self.step)
-            self.obs = None
+        else:
+            why = f"{self.cfg.env} has no state snapshot"
+            if snap["env"] is not None:
+                self.env.reset(seed=self.cfg.seed)
+                try:
+                    note = envs.restore(self.env, snap["env"])
+                except envs.SnapshotUnreadable as err:
+                    why = f"the checkpoint's simulator state is unreadable ({err})"
+                else:
+                    if note is not None:
+                        print(f"stackrl: resuming at step {self.step}: {note}", file=sys.stderr)
+                    self.obs = snap["obs"]
+                    self.episode_return = loop["episode_return"]
+                    self.episode_length = loop["episode_length"]
+            if self.obs is None:
+                # No snapshot to put back: the interrupted episode is restarted.
+                print(
+                    f"stackrl: resuming at step {self.step}: {why}, so the interrupted "
+                    "training episode restarts",
+                    file=sys.stderr,
+                )
+                self.env.reset(seed=self.cfg.seed + self.step)
 
 
 def run_episode(env, act, seed: int, frames: list | None = None) -> float:

@@ -138,20 +138,44 @@ def _wrapper_chain(env: gym.Env):
         env = env.env
 
 
+class SnapshotUnreadable(Exception):
+    """A snapshot's simulator state cannot be put back with the MuJoCo installed."""
+
+
+def _state_components() -> dict[str, int]:
+    """MuJoCo's elementary state components (``mjtState`` flags of one bit), by name."""
+    import mujoco
+
+    flags = {n[len("mjSTATE_") :]: int(v) for n, v in mujoco.mjtState.__members__.items()}
+    return {n: v for n, v in flags.items() if n != "mjNSTATE" and v > 0 and v & (v - 1) == 0}
+
+
 def snapshot(env: gym.Env) -> dict[str, Any] | None:
     """The environment's full state where stackrl knows how to take it (MuJoCo envs), else None.
 
-    A snapshot holds the simulator state (``MjData``), the env's RNG and the time-limit
-    counter, so that a resumed run continues the same episode bit for bit.
+    A snapshot holds the simulator state, the env's RNG and the time-limit counter, so that a
+    resumed run continues the same episode bit for bit. The simulator state is kept twice:
+    ``mjdata`` (``MjData`` pickled, exact, readable only by the MuJoCo version that wrote it,
+    named in ``mujoco``) and ``state`` (each of MuJoCo's state components, ``mj_getState``, as
+    float64 arrays by name), which any MuJoCo with the same components reads.
     """
+    import mujoco
+
     base = env.unwrapped
     data = getattr(base, "data", None)
     if data is None or type(data).__name__ != "MjData":
         return None
     elapsed = [getattr(w, "_elapsed_steps", None) for w in _wrapper_chain(env)]
     rng = getattr(base, "_np_random", None)
+    state = {}
+    for name, flag in _state_components().items():
+        values = np.empty(mujoco.mj_stateSize(base.model, flag), np.float64)
+        mujoco.mj_getState(base.model, data, values, flag)
+        state[name] = values
     return {
         "mjdata": pickle.dumps(data),
+        "mujoco": mujoco.__version__,
+        "state": state,
         "elapsed": elapsed,
         "np_random": None if rng is None else rng.bit_generator.state,
     }
@@ -168,8 +192,17 @@ def set_rng_state(env: gym.Env, state: dict | None) -> None:
         env.unwrapped.np_random.bit_generator.state = state
 
 
-def restore(env: gym.Env, snap: dict[str, Any]) -> None:
-    """Put a snapshot from :func:`snapshot` back into a freshly reset env of the same id."""
+def restore(env: gym.Env, snap: dict[str, Any]) -> str | None:
+    """Put a snapshot from :func:`snapshot` back into a freshly reset env of the same id.
+
+    Returns None when the state is back bit for bit (the MuJoCo that wrote it), or a note
+    saying what differs when it came from the portable ``state`` written by another MuJoCo
+    version: the integration state is exact, so the dynamics continue as they would have, but
+    the quantities MuJoCo derives from it are recomputed for the current position, so a reward
+    that reads them (a body's position before the step) may differ in the first step. Raises
+    :class:`SnapshotUnreadable` when neither can be read (a checkpoint written before the
+    portable state was kept, by another MuJoCo).
+    """
     import io
 
     import mujoco
@@ -177,11 +210,48 @@ def restore(env: gym.Env, snap: dict[str, Any]) -> None:
     from stackrl.train.checkpoint import SafeUnpickler
 
     base = env.unwrapped
-    allowed = {"mujoco._structs": {"MjData", "MjModel"}}
-    data = SafeUnpickler(io.BytesIO(snap["mjdata"]), extra=allowed).load()
-    mujoco.mj_copyData(base.data, base.model, data)
+    written_by = snap.get("mujoco")  # None: before the version was kept
+    note = None
+    if written_by in (None, mujoco.__version__):
+        try:
+            allowed = {"mujoco._structs": {"MjData", "MjModel"}}
+            data = SafeUnpickler(io.BytesIO(snap["mjdata"]), extra=allowed).load()
+        except ValueError as err:  # MuJoCo refuses another version's serialized model
+            data, why = None, f"MuJoCo {mujoco.__version__} cannot read its MjData: {err}"
+    else:
+        data, why = None, f"written by MuJoCo {written_by}, read by {mujoco.__version__}"
+    if data is not None:
+        mujoco.mj_copyData(base.data, base.model, data)
+    elif snap.get("state") is None:
+        raise SnapshotUnreadable(f"{why}, and it keeps no portable state")
+    else:
+        _set_state(base, snap["state"])
+        note = (
+            f"{why}: the simulator's integration state is restored exactly and what MuJoCo "
+            "derives from it recomputed, so the first step's reward may differ"
+        )
     for wrapper, value in zip(_wrapper_chain(env), snap["elapsed"], strict=False):
         if value is not None and hasattr(wrapper, "_elapsed_steps"):
             wrapper._elapsed_steps = value
     if snap["np_random"] is not None:
         base.np_random.bit_generator.state = snap["np_random"]
+    return note
+
+
+def _set_state(base, state: dict[str, np.ndarray]) -> None:
+    import mujoco
+
+    components = _state_components()
+    for name, flag in components.items():
+        size = mujoco.mj_stateSize(base.model, flag)
+        values = state.get(name)
+        if values is None and size:
+            raise SnapshotUnreadable(f"it has no {name} state, which this MuJoCo needs")
+        if values is not None and len(values) != size:
+            raise SnapshotUnreadable(f"its {name} state has {len(values)} values, not {size}")
+        if size:
+            mujoco.mj_setState(base.model, base.data, np.asarray(values, np.float64), flag)
+    unknown = sorted(n for n, v in state.items() if n not in components and len(v))
+    if unknown:
+        raise SnapshotUnreadable(f"it has state this MuJoCo does not know: {unknown}")
+    mujoco.mj_forward(base.model, base.data)
