@@ -40,6 +40,22 @@ def test_the_portable_state_continues_the_dynamics_of_the_exact_one(name):
     assert envs.restore(exact, snap) is None
     note = envs.restore(portable, {**snap, "mujoco": "0.0.0"})
     assert "written by MuJoCo 0.0.0" in note and "first step's reward may differ" in note
+    # Right after the restore: the whole integration state (time and warm start included) and
+    # what MuJoCo derives from it (body positions, which Ant's reward reads) as a forward pass
+    # from that state gives them.
+    import mujoco
+
+    flag = mujoco.mjtState.mjSTATE_INTEGRATION
+    models = [env.unwrapped.model for env in (exact, portable)]
+    size = mujoco.mj_stateSize(models[0], flag)
+    states = [np.empty(size), np.empty(size)]
+    for env, values in zip((exact, portable), states, strict=True):
+        mujoco.mj_getState(env.unwrapped.model, env.unwrapped.data, values, flag)
+    np.testing.assert_array_equal(states[0], states[1])
+    forward = mujoco.MjData(models[0])
+    mujoco.mj_setState(models[0], forward, states[0], flag)
+    mujoco.mj_forward(models[0], forward)
+    np.testing.assert_array_equal(portable.unwrapped.data.xpos, forward.xpos)
     want, got = _go_on(exact, 40), _go_on(portable, 40)
     for i, ((obs_a, r_a), (obs_b, r_b)) in enumerate(zip(want, got, strict=True)):
         np.testing.assert_array_equal(obs_a, obs_b, err_msg=f"step {i}")
@@ -58,8 +74,10 @@ def test_a_state_that_cannot_be_read_is_refused_with_the_reason():
     with pytest.raises(envs.SnapshotUnreadable, match="QPOS state has 8 values, not 9"):
         envs.restore(env, {**snap, "mujoco": "0.0.0", "state": short})
     alien = {**snap["state"], "FUTURE": np.ones(2)}
+    before = env.unwrapped.data.qpos.copy()
     with pytest.raises(envs.SnapshotUnreadable, match="does not know: \\['FUTURE'\\]"):
         envs.restore(env, {**snap, "mujoco": "0.0.0", "state": alien})
+    np.testing.assert_array_equal(env.unwrapped.data.qpos, before)  # nothing was written
 
 
 @pytest.mark.parametrize("portable", [True, False])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import subprocess
 from pathlib import Path
@@ -168,6 +169,13 @@ def test_a_real_format_2_checkpoint_loads_and_resumes(tmp_path):
     # --resume continues it from its loop: step, buffer, RNG, the logged running means.
     resumed = _format2_agent(cfg)
     resumed.attach(run, resume=True)
+    # Its episode goes on where the MuJoCo that wrote it (4.1.0) reads it; another version
+    # cannot read that MjData (format 2 has no portable state), so the episode restarts.
+    import mujoco
+
+    same = json.loads((FORMAT2 / "config.json").read_text())["versions"]["mujoco"]
+    assert old["obs"] is not None
+    assert (resumed.obs is not None) == (same == mujoco.__version__)
     assert resumed.step == cfg["steps"] == old["loop"]["step"] == 600
     assert resumed.buffer.size == old["buffer"]["size"]
     np.testing.assert_array_equal(resumed.buffer.obs[:600], old["buffer"]["obs"])

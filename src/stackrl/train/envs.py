@@ -216,7 +216,9 @@ def restore(env: gym.Env, snap: dict[str, Any]) -> str | None:
         try:
             allowed = {"mujoco._structs": {"MjData", "MjModel"}}
             data = SafeUnpickler(io.BytesIO(snap["mjdata"]), extra=allowed).load()
-        except ValueError as err:  # MuJoCo refuses another version's serialized model
+        except pickle.UnpicklingError:  # not MuJoCo's: a refused class, a damaged file
+            raise
+        except Exception as err:  # MuJoCo refuses another version's model (ValueError in 4.2)
             data, why = None, f"MuJoCo {mujoco.__version__} cannot read its MjData: {err}"
     else:
         data, why = None, f"written by MuJoCo {written_by}, read by {mujoco.__version__}"
@@ -239,9 +241,15 @@ def restore(env: gym.Env, snap: dict[str, Any]) -> str | None:
 
 
 def _set_state(base, state: dict[str, np.ndarray]) -> None:
+    """Check every component against this model first, then write them (nothing is written
+    when one does not fit), then let MuJoCo derive the rest (``mj_forward``)."""
     import mujoco
 
     components = _state_components()
+    unknown = sorted(n for n, v in state.items() if n not in components and len(v))
+    if unknown:
+        raise SnapshotUnreadable(f"it has state this MuJoCo does not know: {unknown}")
+    put = []
     for name, flag in components.items():
         size = mujoco.mj_stateSize(base.model, flag)
         values = state.get(name)
@@ -250,8 +258,7 @@ def _set_state(base, state: dict[str, np.ndarray]) -> None:
         if values is not None and len(values) != size:
             raise SnapshotUnreadable(f"its {name} state has {len(values)} values, not {size}")
         if size:
-            mujoco.mj_setState(base.model, base.data, np.asarray(values, np.float64), flag)
-    unknown = sorted(n for n, v in state.items() if n not in components and len(v))
-    if unknown:
-        raise SnapshotUnreadable(f"it has state this MuJoCo does not know: {unknown}")
+            put.append((flag, np.asarray(values, np.float64)))
+    for flag, values in put:
+        mujoco.mj_setState(base.model, base.data, values, flag)
     mujoco.mj_forward(base.model, base.data)
