@@ -32,3 +32,19 @@ def read_rows(path):
         lines = f.read().strip().split("\n")
     header = lines[0].split(",")
     return [dict(zip(header, line.split(","), strict=True)) for line in lines[1:]]
+
+
+def stop_when(agent, ready):
+    """Ask ``agent`` to stop (``request_stop("a test")``) during the first step whose
+    transition ``ready(agent, terminated)`` accepts, called as it enters the buffer, before the
+    step count moves on. Returns a list that then holds the step the stop comes at."""
+    real_add, asked = agent.buffer.add, []
+
+    def add(*args):
+        real_add(*args)
+        if not asked and ready(agent, args[4]):
+            asked.append(agent.step + 1)
+            agent.request_stop("a test")
+
+    agent.buffer.add = add
+    return asked

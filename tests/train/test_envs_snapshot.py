@@ -9,7 +9,7 @@ import pytest
 
 import stackrl
 from stackrl.train import checkpoint, envs
-from tests.train.helpers import fast_agent, read_rows
+from tests.train.helpers import fast_agent, read_rows, stop_when
 
 
 def _walk(name, steps, seed=0):
@@ -91,17 +91,8 @@ def test_resume_under_another_mujoco(tmp_path, capfd, portable):
     straight.learn()
     first = fast_agent("td3", **kw)
     first.attach(tmp_path / "stopped")
-    real_add = first.buffer.add
-
-    def add(*args):  # the first step from 1233 on that does not end its episode
-        real_add(*args)
-        if first.step >= 1232 and not args[4] and not asked:
-            asked.append(first.step + 1)
-            first.request_stop("a test")
-
-    asked = []
-
-    first.buffer.add = add
+    # The first step from 1233 on that does not end its episode.
+    asked = stop_when(first, lambda agent, terminated: agent.step >= 1232 and not terminated)
     with pytest.raises(stackrl.TrainingInterrupted):
         first.learn()
     assert first.obs is not None  # mid-episode

@@ -14,7 +14,7 @@ import pytest
 import stackrl
 from stackrl.algos.config import ALGOS, ConfigError
 from tests.train.helpers import FAST as FAST_KW
-from tests.train.helpers import fast_agent, leaves, read_rows
+from tests.train.helpers import fast_agent, leaves, read_rows, stop_when
 
 NONDETERMINISTIC = {"wall_time", "sps", "update_ms"}
 
@@ -173,9 +173,9 @@ def test_a_real_format_2_checkpoint_loads_and_resumes(tmp_path):
     # cannot read that MjData (format 2 has no portable state), so the episode restarts.
     import mujoco
 
-    same = json.loads((FORMAT2 / "config.json").read_text())["versions"]["mujoco"]
+    written_by = json.loads((FORMAT2 / "config.json").read_text())["versions"]["mujoco"]
     assert old["obs"] is not None
-    assert (resumed.obs is not None) == (same == mujoco.__version__)
+    assert (resumed.obs is not None) == (written_by == mujoco.__version__)
     assert resumed.step == cfg["steps"] == old["loop"]["step"] == 600
     assert resumed.buffer.size == old["buffer"]["size"]
     np.testing.assert_array_equal(resumed.buffer.obs[:600], old["buffer"]["obs"])
@@ -269,14 +269,7 @@ def test_request_stop_saves_at_that_step_and_resuming_there_is_the_straight_run(
     straight.learn()
     first = fast_agent("fstd3", **kw)
     first.attach(tmp_path / "stopped")
-    real_add = first.buffer.add
-
-    def add(*args):  # called during step 1733, before the step count moves to it
-        real_add(*args)
-        if first.step == 1732:
-            first.request_stop("a test")
-
-    first.buffer.add = add
+    stop_when(first, lambda agent, _: agent.step == 1732)  # during step 1733
     with pytest.raises(stackrl.TrainingInterrupted, match="stopped by a test at step 1733"):
         first.learn()
     assert first.step == 1733 and first.obs is not None  # mid-episode

@@ -10,9 +10,9 @@ names, so no class of stackrl's is stored and renaming one breaks no checkpoint.
 The snapshot, as :func:`write` takes it and :func:`read` returns it::
 
     format 3, family, config, state, obs_norm
-    and, to resume: buffer, rng, env (MuJoCo's
-    simulator state: its pickled bytes and its portable state arrays, or None), env_rng, last_eval,
-    obs, loop (step, episodes, ..., acc: the running means as state dicts)
+    and, to resume: buffer, rng, env (MuJoCo's simulator state: its pickled bytes and its
+    portable state arrays, or None), env_rng, last_eval, obs, loop (step, episodes, ..., acc:
+    the running means as state dicts)
 
 Formats 1 and 2 (pickles of the deterministic family's ``TrainState``, before the algorithm
 interface) are still read and converted to this layout, by an unpickler that builds only arrays,
