@@ -5,6 +5,8 @@ a new seeding of the bootstrap) and the committed tables are not regenerated, th
 the code disagree without anyone noticing. Each folder is regenerated here from a copy of its
 committed files (``git ls-files``: a run in progress during a sweep is not committed, so it is
 left out, as the tables leave it out) by the command docs/reproduction/mujoco.md gives for it.
+The committed verdicts of ``stackrl compare`` are regenerated alike, by the command
+docs/reproduction/stackelberg-td.md gives for each.
 """
 
 from __future__ import annotations
@@ -31,6 +33,22 @@ FOLDERS = {
     "mujoco-saturation": [],
     "mujoco-hessian": [],
     "mujoco-hessian-15k": [],
+}
+# committed verdict file -> (its sweep folders, in order; the rest of its `stackrl compare` command)
+VERDICTS = {
+    "stackelberg-td/verdicts-batch1.md": (
+        ["mujoco", "stackelberg-td"],
+        [
+            "--steps",
+            "300000",
+            "--pair",
+            "std3-td:td3-live",
+            "--pair",
+            "std3-td:td3",
+            "--pair",
+            "td3-live:td3",
+        ],
+    ),
 }
 
 
@@ -68,4 +86,20 @@ def test_a_committed_table_is_what_stackrl_table_writes(folder, tmp_path):
     assert out.read_text() == (ROOT / "results" / folder / "tables.md").read_text(), (
         f"results/{folder}/tables.md is not what `stackrl table results/{folder}` writes now: "
         f"regenerate it (docs/reproduction/mujoco.md lists the commands)"
+    )
+
+
+@pytest.mark.parametrize("name", list(VERDICTS))
+def test_committed_verdicts_are_what_stackrl_compare_writes(name, tmp_path):
+    pytest.importorskip("rliable")
+    folders, args = VERDICTS[name]
+    copies = []
+    for folder in folders:
+        committed_copy(folder, tmp_path / folder)
+        copies.append(str(tmp_path / folder))
+    out = tmp_path / "verdicts.md"
+    assert main(["compare", *copies, *args, "--out", str(out)]) == 0
+    assert out.read_text() == (ROOT / "results" / name).read_text(), (
+        f"results/{name} is not what `stackrl compare` writes now: regenerate it "
+        f"(docs/reproduction/stackelberg-td.md gives the command)"
     )
