@@ -298,6 +298,12 @@ def cmd_table(args: list[str]) -> int:
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
     parser.add_argument("--out", default=None, help="also write the Markdown to this file")
     parser.add_argument("--envs", default=None, help=_ENVS_HELP)
+    parser.add_argument(
+        "--unscored",
+        default="random",
+        help="a run that diverged before its first evaluation: random (scores R_random) "
+        "or drop (left out)",
+    )
     ns = parser.parse_args(args)
     if ns.steps is not None and ns.steps < 1:
         raise UsageError(f"--steps={ns.steps}: must be an integer >= 1")
@@ -339,6 +345,12 @@ def cmd_compare(args: list[str]) -> int:
     parser.add_argument(
         "--envs", default=None, help="comma-separated environments to judge (default: all)"
     )
+    parser.add_argument(
+        "--unscored",
+        default="random",
+        help="a run that diverged before its first evaluation: random (scores R_random) "
+        "or drop (left out)",
+    )
     ns = parser.parse_args(args)
     if ns.steps is not None and ns.steps < 1:
         raise UsageError(f"--steps={ns.steps}: must be an integer >= 1")
@@ -355,7 +367,7 @@ def cmd_compare(args: list[str]) -> int:
     from stackrl.train.files import atomic_write_bytes
 
     pairs = [parse_pair(p) for p in ns.pair]
-    text = compare_sweeps([Path(s) for s in ns.sweeps], pairs, ns.steps, ns.reps, envs)
+    text = compare_sweeps([Path(s) for s in ns.sweeps], pairs, ns.steps, ns.reps, envs, ns.unscored)
     if ns.out is not None:
         atomic_write_bytes(Path(ns.out), text.encode())
     print(text, end="")

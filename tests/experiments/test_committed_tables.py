@@ -47,6 +47,8 @@ VERDICTS = {
             "std3-td:td3",
             "--pair",
             "td3-live:td3",
+            "--unscored",
+            "drop",
         ],
     ),
 }

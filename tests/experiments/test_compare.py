@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 
@@ -165,7 +167,7 @@ def test_seeds_divergence_budget_and_a_base_below_random(roots):
     lines = ["env,random_return", "EnvA-v0,0.0", "EnvB-v0,-50.0", "EnvC-v0,60.0"]
     (new / "random_returns.csv").write_text("\n".join(lines) + "\n")
     (base / "random_returns.csv").unlink()  # R_random from the second folder
-    text = compare_sweeps([base, new], [("x", "td3")], steps=4000, reps=300)
+    text = compare_sweeps([base, new], [("x", "td3")], steps=4000, reps=300, unscored_as="drop")
     part = text.split("### x against td3", 1)[1]
     row_a = next(ln for ln in part.splitlines() if ln.startswith("| EnvA-v0 "))
     assert "201.2 ± 8.5 (n=4)" in row_a  # 200, 210, 190, 205
@@ -187,3 +189,47 @@ def test_both_algorithms_in_one_folder_and_a_non_finite_return(roots):
     write_run(new / "EnvC-v0" / "y" / "seed-3", float("nan"))
     with pytest.raises(ConfigError, match="EnvC-v0/y/seed-3: its final evaluation return is nan"):
         compare_sweeps([new], [("x", "y")], reps=200)
+
+
+def test_a_run_with_no_evaluation_scores_the_random_return_by_default(roots, capsys):
+    base, new = roots
+    # EnvB: three more x seeds diverged before evaluating; R_random there is -50.
+    for seed in (3, 4, 5):
+        write_run(new / "EnvB-v0" / "x" / f"seed-{seed}", 1.0, steps=[5000])
+        (new / "EnvB-v0" / "x" / f"seed-{seed}.log").write_text(
+            f"stackrl train: training diverged at step {600 + seed}: the critic loss is nan\n"
+        )
+    text = compare_sweeps([base, new], [("x", "td3")], steps=4000, reps=300)
+    row = next(ln for ln in text.split("### x against", 1)[1].splitlines() if "EnvB-v0" in ln)
+    assert "-30.0 ± 21.9 (n=6)" in row  # -10, -12, -8, -50, -50, -50
+    assert row.endswith("| behind |")
+    assert "over 3 environments, 3 seeds" in summary(text, "x", "td3")[2]
+    assert (
+        "Diverged before their first evaluation (scored as the random policy's return): "
+        "EnvB-v0/x/seed-3 (training diverged at step 603), EnvB-v0/x/seed-4" in text
+    )
+    dropped = compare_sweeps([base, new], [("x", "td3")], steps=4000, reps=300, unscored_as="drop")
+    row = next(ln for ln in dropped.split("### x against", 1)[1].splitlines() if "EnvB-v0" in ln)
+    assert "-10.0 ± 2.0 (n=3)" in row and row.endswith("| level |")
+    # every seed of an environment unscored: judged at R_random, not "not judged"
+    shutil.rmtree(new / "EnvC-v0" / "x")
+    for seed in (0, 1, 2):
+        write_run(new / "EnvC-v0" / "x" / f"seed-{seed}", 1.0, steps=[5000])
+        (new / "EnvC-v0" / "x" / f"seed-{seed}.log").write_text(
+            "stackrl train: training diverged at step 10: the critic loss is nan\n"
+        )
+    text = compare_sweeps([base, new], [("x", "td3")], steps=4000, reps=300)
+    row = next(ln for ln in text.split("### x against", 1)[1].splitlines() if "EnvC-v0" in ln)
+    assert "| 0.0 ± 0.0 (n=3) |" in row and row.endswith("| behind |")
+    assert summary(text, "x", "td3")[3] in ("level", "worse")  # judged: an aggregate exists
+    assert (
+        "n/a (not judged: EnvC-v0)"
+        in summary(
+            compare_sweeps([base, new], [("x", "td3")], steps=4000, reps=300, unscored_as="drop"),
+            "x",
+            "td3",
+        )[3]
+    )
+    assert main(["compare", str(base), str(new), "--pair", "x:td3", "--unscored", "zero"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--unscored='zero': must be one of random, drop" in err and "\n" not in err

@@ -10,8 +10,10 @@ last evaluation before it did):
 * per environment where either has runs: X is **ahead** of B where the 95%
   percentile-bootstrap interval of the difference of mean final returns (seeds resampled
   within each algorithm) lies above 0, **behind** where it lies below 0, **level** otherwise;
-  an environment with fewer than two scored seeds of either (a run that diverged before its
-  first evaluation is not scored) is **not judged**, and says why;
+  a run that diverged before its first evaluation has no return of its own: it scores the
+  random policy's return ``R_random`` on both counts (``--unscored random``, the default: it
+  learned nothing that could be evaluated) or is left out (``--unscored drop``); an
+  environment with fewer than two scored seeds of either is **not judged**, and says why;
 * over the environments, only when every one is judged (``--envs`` picks them): X's final
   returns normalised per environment by B, ``(R - R_random) / (mean R_B - R_random)``,
   aggregated by the interquartile mean (rliable, stratified bootstrap, 95% interval) of X's
@@ -120,6 +122,9 @@ def _finals(runs: list[Run]) -> np.ndarray:
     return vals
 
 
+UNSCORED = ("random", "drop")  # what a run that diverged before its first evaluation scores
+
+
 def compare_pair(
     data: dict[str, dict[str, list[Run]]],
     complete: dict[str, dict[str, list[Run]]],
@@ -128,24 +133,34 @@ def compare_pair(
     base: str,
     random_of: Callable[[list[str]], dict[str, float]],
     reps: int = 2000,
+    unscored_as: str = "random",
 ) -> dict:
     """The per-environment and aggregate verdicts of ``method`` against ``base``: one row per
     environment where either has runs; the aggregate only when every such environment is
-    judged. ``random_of(envs)`` gives the random policy's returns, asked only for an aggregate."""
+    judged. ``random_of(envs)`` gives the random policy's returns, asked for an aggregate and,
+    with ``unscored_as="random"``, for an environment with a run that diverged before its
+    first evaluation (scored at ``R_random``; with ``"drop"`` such a run is left out)."""
+
+    def finals(env: str, algo: str) -> np.ndarray | None:
+        """The final returns of ``algo`` on ``env`` in seed order, None if it has none."""
+        runs = complete.get(env, {}).get(algo, [])
+        scored = [(r.seed, float(v)) for r, v in zip(runs, _finals(runs), strict=True)]
+        if unscored_as == "random" and unscored.get((env, algo)):
+            at = random_of([env])[env]
+            scored += [(r.seed, at) for r in unscored[env, algo]]
+        return np.array([v for _, v in sorted(scored)]) if scored else None
+
     rows, judged = [], []
     for env in sorted(e for e in data if method in data[e] or base in data[e]):
-        row = dict(env=env, x=None, b=None, diff=math.nan, lo=math.nan, hi=math.nan)
+        row = dict(env=env, diff=math.nan, lo=math.nan, hi=math.nan)
+        row["x"], row["b"] = finals(env, method), finals(env, base)
         missing = []
-        for algo in (method, base):
-            lost = len(unscored.get((env, algo), []))
-            n = len(complete.get(env, {}).get(algo, []))
+        for algo, vals in ((method, row["x"]), (base, row["b"])):
+            lost = len(unscored.get((env, algo), [])) if unscored_as == "drop" else 0
+            n = 0 if vals is None else vals.size
             if n < 2:
                 why = f"{algo}: {n} scored seed{'s' if n != 1 else ''}"
                 missing.append(why + (f", {lost} diverged before evaluating" if lost else ""))
-        if complete.get(env, {}).get(method):
-            row["x"] = _finals(complete[env][method])
-        if complete.get(env, {}).get(base):
-            row["b"] = _finals(complete[env][base])
         if missing:
             row["verdict"] = "not judged (" + "; ".join(missing) + ")"
         else:
@@ -163,15 +178,16 @@ def compare_pair(
     else:
         # (R - R_random) / (mean R_B - R_random) is a score only where B is above random.
         rand = random_of(judged)
-        units = {e: float(np.mean(_finals(complete[e][base])) - rand[e]) for e in judged}
+        by_env = {r["env"]: r for r in rows}
+        units = {e: float(np.mean(by_env[e]["b"]) - rand[e]) for e in judged}
         out["left_out"] = [e for e in judged if not units[e] > 1e-9]
         out["envs"] = envs = [e for e in judged if e not in out["left_out"]]
         if not envs:
             out["verdict"] = "n/a (the base is not above random on any environment)"
         else:
             # rliable takes a (runs, tasks) matrix: X's lowest seeds up to its fewest.
-            n = min(len(complete[e][method]) for e in envs)
-            cols = [(_finals(complete[e][method][:n]) - rand[e]) / units[e] for e in envs]
+            n = min(by_env[e]["x"].size for e in envs)
+            cols = [(by_env[e]["x"][:n] - rand[e]) / units[e] for e in envs]
             point, interval = _iqm({method: np.stack(cols, axis=1)}, reps)
             out["iqm"], (out["lo"], out["hi"]) = point[method], interval[method]
             out["seeds"] = n
@@ -194,9 +210,13 @@ def compare_sweeps(
     steps: int | None = None,
     reps: int = 2000,
     envs: Sequence[str] | None = None,
+    unscored_as: str = "random",
 ) -> str:
     """Markdown: a summary line per pair, then each pair's per-environment table. Only the
-    environments ``envs`` if given."""
+    environments ``envs`` if given. A run that diverged before its first evaluation scores
+    ``R_random`` (``unscored_as="random"``) or is left out (``"drop"``)."""
+    if unscored_as not in UNSCORED:
+        raise ConfigError(f"--unscored={unscored_as!r}: must be one of {', '.join(UNSCORED)}")
     if not pairs:
         raise ConfigError("no --pair given: name at least one METHOD:BASE")
     seen = set()
@@ -227,7 +247,9 @@ def compare_sweeps(
     def random_of(needed: list[str]) -> dict[str, float]:  # read (or computed) when needed
         return _random_returns(roots, needed)
 
-    results = [compare_pair(data, complete, unscored, m, b, random_of, reps) for m, b in pairs]
+    results = [
+        compare_pair(data, complete, unscored, m, b, random_of, reps, unscored_as) for m, b in pairs
+    ]
     budget = f"{steps} steps" if steps else "each environment's longest run"
     lines = [
         f"### Verdicts (final return at the budget: {budget}; decision rules in "
@@ -277,5 +299,9 @@ def compare_sweeps(
         for r in runs
     ]
     if early:
-        lines += ["", "Diverged before their first evaluation (not scored): " + ", ".join(early)]
+        how = {
+            "random": "scored as the random policy's return",
+            "drop": "not scored",
+        }[unscored_as]
+        lines += ["", f"Diverged before their first evaluation ({how}): " + ", ".join(early)]
     return "\n".join(lines) + "\n"
