@@ -51,6 +51,19 @@ VERDICTS = {
             "drop",
         ],
     ),
+    "stackelberg-td/verdicts-batch2.md": (
+        ["mujoco", "stackelberg-td"],
+        [
+            "--steps",
+            "300000",
+            "--pair",
+            "sddpg-td:ddpg-live",
+            "--pair",
+            "sddpg-td:ddpg",
+            "--pair",
+            "ddpg-live:ddpg",
+        ],
+    ),
 }
 
 
