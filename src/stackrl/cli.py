@@ -298,12 +298,6 @@ def cmd_table(args: list[str]) -> int:
     parser.add_argument("--reps", type=int, default=2000, help="bootstrap resamples")
     parser.add_argument("--out", default=None, help="also write the Markdown to this file")
     parser.add_argument("--envs", default=None, help=_ENVS_HELP)
-    parser.add_argument(
-        "--unscored",
-        default="random",
-        help="a run that diverged before its first evaluation: random (scores R_random) "
-        "or drop (left out)",
-    )
     ns = parser.parse_args(args)
     if ns.steps is not None and ns.steps < 1:
         raise UsageError(f"--steps={ns.steps}: must be an integer >= 1")

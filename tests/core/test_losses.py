@@ -94,6 +94,26 @@ def test_cosine_of_tiny_parallel_vectors_is_one_and_of_a_zero_vector_undefined()
     assert np.isnan(_cos([1.0, 2.0], [0.0, 0.0]))
 
 
+def test_the_norm_of_a_long_non_finite_vector_is_nan_or_inf_under_jit():
+    """XLA's max over 1e5 entries on CPU skips NaN and gives -inf for an all-NaN vector: a
+    diverged run's message once read "the actor direction |D| is -inf"."""
+    import jax
+
+    from stackrl.algos.base import norm
+
+    jnorm = jax.jit(norm)
+    nans = np.full(100_000, np.nan, np.float32)
+    assert np.isnan(float(jnorm(nans)))
+    assert np.isnan(float(jnorm(np.concatenate([np.ones(10, np.float32), nans]))))
+    infs = np.ones(100_000, np.float32)
+    infs[7] = -np.inf
+    assert float(jnorm(infs)) == np.inf
+    infs[8] = np.nan
+    assert np.isnan(float(jnorm(infs)))
+    big = np.full(100_000, 3e-20, np.float32)  # still scaled, still finite
+    assert float(jnorm(big)) == pytest.approx(3e-20 * 100_000**0.5, rel=1e-4)
+
+
 def test_summarize_averages_cos_over_the_updates_where_it_is_defined():
     import stackrl
     from stackrl.algos.deterministic import METRICS, Learner

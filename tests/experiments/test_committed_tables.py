@@ -62,6 +62,8 @@ VERDICTS = {
             "sddpg-td:ddpg",
             "--pair",
             "ddpg-live:ddpg",
+            "--unscored",
+            "random",
         ],
     ),
 }

@@ -221,7 +221,11 @@ def test_a_run_with_no_evaluation_scores_the_random_return_by_default(roots, cap
     text = compare_sweeps([base, new], [("x", "td3")], steps=4000, reps=300)
     row = next(ln for ln in text.split("### x against", 1)[1].splitlines() if "EnvC-v0" in ln)
     assert "| 0.0 ± 0.0 (n=3) |" in row and row.endswith("| behind |")
-    assert summary(text, "x", "td3")[3] in ("level", "worse")  # judged: an aggregate exists
+    # judged, so there is an aggregate: x's seeds 0-2, C's normalised to 0 (R_random is 0)
+    from scipy.stats import trim_mean
+
+    want = trim_mean([2.0, 2.1, 1.9, 1.0, 0.95, 1.05, 0.0, 0.0, 0.0], 0.25)
+    assert summary(text, "x", "td3")[2].startswith(f"{want:.3f} [")
     assert (
         "n/a (not judged: EnvC-v0)"
         in summary(
@@ -233,3 +237,50 @@ def test_a_run_with_no_evaluation_scores_the_random_return_by_default(roots, cap
     assert main(["compare", str(base), str(new), "--pair", "x:td3", "--unscored", "zero"]) == 2
     err = capsys.readouterr().err.strip()
     assert "--unscored='zero': must be one of random, drop" in err and "\n" not in err
+
+
+def _diverged_early(run_dir, step=500):
+    write_run(run_dir, 1.0, steps=[5000])  # its evaluation lies past the budget of 4000
+    run_dir.with_suffix(".log").write_text(
+        f"stackrl train: training diverged at step {step}: the critic loss is nan\n"
+    )
+
+
+def test_stand_ins_take_their_seed_s_place_and_count_for_the_base_too(roots):
+    from scipy.stats import trim_mean
+
+    base, new = roots
+    # u: on EnvA seed 0 diverged before evaluating and seeds 1-3 scored; 3 seeds elsewhere,
+    # so the IQM takes seeds 0-2 everywhere: EnvA's R_random (0), 200 and 150, not 200-250.
+    _diverged_early(new / "EnvA-v0" / "u" / "seed-0")
+    for seed, final in zip((1, 2, 3), (200.0, 150.0, 250.0), strict=True):
+        write_run(new / "EnvA-v0" / "u" / f"seed-{seed}", final)
+    for env, finals in (("EnvB-v0", [-20, -30, -25]), ("EnvC-v0", [40, 45, 50])):
+        for seed, final in enumerate(finals):
+            write_run(new / env / "u" / f"seed-{seed}", float(final))
+    # the base: one more EnvB seed that diverged before evaluating scores R_random (-50)
+    _diverged_early(base / "EnvB-v0" / "td3" / "seed-3")
+    text = compare_sweeps([base, new], [("u", "td3")], steps=4000, reps=300)
+    part = text.split("### u against td3", 1)[1]
+    row_b = next(ln for ln in part.splitlines() if ln.startswith("| EnvB-v0 "))
+    assert "| -25.0 ± 5.0 (n=3) | -20.0 ± 20.1 (n=4) |" in row_b  # -10, -12, -8, -50
+    row_a = next(ln for ln in part.splitlines() if ln.startswith("| EnvA-v0 "))
+    assert "| 150.0 ± 108.0 (n=4) |" in row_a  # 0, 200, 150, 250
+    units = {"EnvA-v0": 100.0, "EnvB-v0": -20.0 + 50.0, "EnvC-v0": 50.0}
+    scores = [
+        np.array([0.0, 200.0, 150.0]) / units["EnvA-v0"],
+        (np.array([-20.0, -30.0, -25.0]) + 50.0) / units["EnvB-v0"],
+        np.array([40.0, 45.0, 50.0]) / units["EnvC-v0"],
+    ]
+    want = trim_mean(np.concatenate(scores), 0.25)
+    iqm = summary(text, "u", "td3")[2]
+    assert iqm.startswith(f"{want:.3f} [") and "over 3 environments, 3 seeds" in iqm
+    # left out instead, the base's EnvB mean is -10 and u's EnvA seeds are 1-3
+    dropped = compare_sweeps([base, new], [("u", "td3")], steps=4000, reps=300, unscored_as="drop")
+    scores = [
+        np.array([200.0, 150.0, 250.0]) / 100.0,
+        (np.array([-20.0, -30.0, -25.0]) + 50.0) / 40.0,
+        np.array([40.0, 45.0, 50.0]) / 50.0,
+    ]
+    want = trim_mean(np.concatenate(scores), 0.25)
+    assert summary(dropped, "u", "td3")[2].startswith(f"{want:.3f} [")

@@ -218,11 +218,15 @@ def flat_vector(tree) -> jax.Array:
 def norm(v):
     """Euclidean norm scaled by max abs(v) first, so that tiny vectors do not square to 0
     (XLA on CPU flushes float32 subnormals: the plain norm of 1e-20s is 0)."""
-    scale = jnp.max(jnp.abs(v))
-    ok = (scale > 0) & jnp.isfinite(scale)
-    safe = jnp.where(ok, scale, 1.0)
+    finite = jnp.isfinite(v)
+    scale = jnp.max(jnp.abs(jnp.where(finite, v, 0.0)))
+    safe = jnp.where(scale > 0, scale, 1.0)
+    plain = jnp.where(scale > 0, safe * jnp.linalg.norm(v / safe), 0.0)
     # NaN or Inf entries give NaN or Inf, as the plain norm does, for the divergence check.
-    return jnp.where(ok, safe * jnp.linalg.norm(v / safe), jnp.where(scale == 0, 0.0, scale))
+    # They are found apart from the max: XLA's max over a long vector (1e5 entries on CPU)
+    # skips NaN and returns -inf for an all-NaN one, and a norm must not read -inf.
+    bad = jnp.where(jnp.any(jnp.isnan(v)), jnp.nan, jnp.inf)
+    return jnp.where(jnp.all(finite), plain, bad).astype(plain.dtype)
 
 
 def cosine(d, g, d_norm, g_norm):

@@ -244,8 +244,14 @@ def compare_sweeps(
                     f"{', '.join(map(str, roots))} (algorithms there: {have})"
                 )
 
-    def random_of(needed: list[str]) -> dict[str, float]:  # read (or computed) when needed
-        return _random_returns(roots, needed)
+    table: dict[str, float] = {}
+
+    def random_of(needed: list[str]) -> dict[str, float]:
+        """R_random, read (or computed) when first needed, for every environment at once, so
+        that a stand-in for an unscored run and an aggregate use the same table."""
+        if not table:
+            table.update(_random_returns(roots, sorted(data)))
+        return table
 
     results = [
         compare_pair(data, complete, unscored, m, b, random_of, reps, unscored_as) for m, b in pairs
