@@ -54,7 +54,8 @@ def render() -> str:
         "stackrl evaluate DIR [--episodes N] [--seed S] [--json]",
         "stackrl plot RUN_DIR|SWEEP_DIR [--out DIR]",
         "stackrl table SWEEP_DIR [--steps N] [--baseline td3] [--out FILE.md]",
-        "stackrl compare SWEEP_DIR [SWEEP_DIR ...] --pair METHOD:BASE [--pair ...] [--steps N]",
+        "stackrl compare SWEEP_DIR [SWEEP_DIR ...] --pair METHOD:BASE [--pair ...] [--steps N]"
+        " [--unscored random|drop]",
         "stackrl time --algos A,B --envs X,Y [--episodes 3] [--reference fsddpg] [--out F.csv]",
         "stackrl list",
         "stackrl sweep --algos A,B --envs X,Y --seeds 0-4 --steps N --out DIR [--backend ray]",
