@@ -66,6 +66,10 @@ VERDICTS = {
             "random",
         ],
     ),
+    "stackelberg-td/verdicts-batch4.md": (
+        ["mujoco", "stackelberg-td"],
+        ["--steps", "300000", "--pair", "stsac:sac", "--unscored", "random"],
+    ),
 }
 
 
