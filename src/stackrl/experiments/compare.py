@@ -122,7 +122,8 @@ def _finals(runs: list[Run]) -> np.ndarray:
     return vals
 
 
-UNSCORED = ("random", "drop")  # what a run that diverged before its first evaluation scores
+# What a run that diverged before its first evaluation scores, and how the verdicts say so.
+UNSCORED = {"random": "scored as the random policy's return", "drop": "not scored"}
 
 
 def compare_pair(
@@ -131,13 +132,13 @@ def compare_pair(
     unscored: dict[tuple[str, str], list[Run]],
     method: str,
     base: str,
-    random_of: Callable[[list[str]], dict[str, float]],
+    random_of: Callable[[], dict[str, float]],
     reps: int = 2000,
     unscored_as: str = "random",
 ) -> dict:
     """The per-environment and aggregate verdicts of ``method`` against ``base``: one row per
     environment where either has runs; the aggregate only when every such environment is
-    judged. ``random_of(envs)`` gives the random policy's returns, asked for an aggregate and,
+    judged. ``random_of()`` gives the random policy's returns, asked for an aggregate and,
     with ``unscored_as="random"``, for an environment with a run that diverged before its
     first evaluation (scored at ``R_random``; with ``"drop"`` such a run is left out)."""
 
@@ -146,7 +147,7 @@ def compare_pair(
         runs = complete.get(env, {}).get(algo, [])
         scored = [(r.seed, float(v)) for r, v in zip(runs, _finals(runs), strict=True)]
         if unscored_as == "random" and unscored.get((env, algo)):
-            at = random_of([env])[env]
+            at = random_of()[env]
             scored += [(r.seed, at) for r in unscored[env, algo]]
         return np.array([v for _, v in sorted(scored)]) if scored else None
 
@@ -177,7 +178,7 @@ def compare_pair(
         out["verdict"] = "n/a (not judged: " + ", ".join(not_judged) + ")"
     else:
         # (R - R_random) / (mean R_B - R_random) is a score only where B is above random.
-        rand = random_of(judged)
+        rand = random_of()
         by_env = {r["env"]: r for r in rows}
         units = {e: float(np.mean(by_env[e]["b"]) - rand[e]) for e in judged}
         out["left_out"] = [e for e in judged if not units[e] > 1e-9]
@@ -246,7 +247,7 @@ def compare_sweeps(
 
     table: dict[str, float] = {}
 
-    def random_of(needed: list[str]) -> dict[str, float]:
+    def random_of() -> dict[str, float]:
         """R_random, read (or computed) when first needed, for every environment at once, so
         that a stand-in for an unscored run and an aggregate use the same table."""
         if not table:
@@ -305,9 +306,9 @@ def compare_sweeps(
         for r in runs
     ]
     if early:
-        how = {
-            "random": "scored as the random policy's return",
-            "drop": "not scored",
-        }[unscored_as]
-        lines += ["", f"Diverged before their first evaluation ({how}): " + ", ".join(early)]
+        lines += [
+            "",
+            f"Diverged before their first evaluation ({UNSCORED[unscored_as]}): "
+            + ", ".join(early),
+        ]
     return "\n".join(lines) + "\n"
