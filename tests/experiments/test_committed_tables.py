@@ -84,6 +84,23 @@ VERDICTS = {
         ["mujoco", "stackelberg-td"],
         ["--steps", "300000", "--pair", "stsac:sac", "--unscored", "random"],
     ),
+    "stackelberg-td/verdicts-batch3.md": (
+        ["mujoco", "stackelberg-td"],
+        [
+            "--steps",
+            "300000",
+            "--pair",
+            "stddpg-zheng-actor-leads:ddpg-live",
+            "--pair",
+            "stddpg-zheng-actor-leads:ddpg",
+            "--pair",
+            "stddpg-zheng-critic-leads:ddpg-live",
+            "--pair",
+            "stddpg-zheng-critic-leads:ddpg",
+            "--unscored",
+            "random",
+        ],
+    ),
     "stackelberg-td/verdicts-batch3-seven-envs.md": (
         ["mujoco", "stackelberg-td"],
         [
