@@ -101,6 +101,20 @@ VERDICTS = {
             "random",
         ],
     ),
+    "stackelberg-td/verdicts-batch5-seven-envs.md": (
+        ["mujoco", "stackelberg-td"],
+        [
+            "--steps",
+            "300000",
+            "--envs",
+            "InvertedPendulum-v5,InvertedDoublePendulum-v5,Swimmer-v5,HalfCheetah-v5,"
+            "Reacher-v5,Walker2d-v5,Ant-v5",
+            "--pair",
+            "stsac-zheng:sac",
+            "--unscored",
+            "random",
+        ],
+    ),
     "stackelberg-td/verdicts-batch3-seven-envs.md": (
         ["mujoco", "stackelberg-td"],
         [
