@@ -47,6 +47,17 @@ TABLES = {
             "random",
         ],
     ),
+    "stackelberg-td-corners/tables.md": (
+        ["mujoco", "stackelberg-td-corners"],
+        [
+            "--steps",
+            "300000",
+            "--envs",
+            "InvertedPendulum-v5",
+            "--algos",
+            "ddpg,fsddpg,fsddpg-listing,fsddpg+sign=1,fsddpg+estimator=batch-mean",
+        ],
+    ),
 }
 # committed verdict file -> (its sweep folders, in order; the rest of its `stackrl compare` command)
 VERDICTS = {
