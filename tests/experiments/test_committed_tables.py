@@ -59,92 +59,42 @@ TABLES = {
         ],
     ),
 }
+# the seven environments of the paper budget without Humanoid (a batch judged before its last)
+SEVEN_ENVS = (
+    "InvertedPendulum-v5,InvertedDoublePendulum-v5,Swimmer-v5,HalfCheetah-v5,Reacher-v5,"
+    "Walker2d-v5,Ant-v5"
+)
+ZHENG_DDPG_PAIRS = [
+    f"stddpg-zheng-{leader}-leads:{base}"
+    for leader in ("actor", "critic")
+    for base in ("ddpg-live", "ddpg")
+]
+
+
+def paper_budget_compare(
+    pairs: list[str], envs: str | None = None, unscored: str = "random"
+) -> tuple[list[str], list[str]]:
+    """The folders and the rest of the `stackrl compare` command of a paper-budget verdict file."""
+    args = ["--steps", "300000", *(["--envs", envs] if envs else [])]
+    args += [arg for pair in pairs for arg in ("--pair", pair)]
+    return ["mujoco", "stackelberg-td"], [*args, "--unscored", unscored]
+
+
 # committed verdict file -> (its sweep folders, in order; the rest of its `stackrl compare` command)
 VERDICTS = {
-    "stackelberg-td/verdicts-batch1.md": (
-        ["mujoco", "stackelberg-td"],
-        [
-            "--steps",
-            "300000",
-            "--pair",
-            "std3-td:td3-live",
-            "--pair",
-            "std3-td:td3",
-            "--pair",
-            "td3-live:td3",
-            "--unscored",
-            "drop",
-        ],
+    "stackelberg-td/verdicts-batch1.md": paper_budget_compare(
+        ["std3-td:td3-live", "std3-td:td3", "td3-live:td3"], unscored="drop"
     ),
-    "stackelberg-td/verdicts-batch2.md": (
-        ["mujoco", "stackelberg-td"],
-        [
-            "--steps",
-            "300000",
-            "--pair",
-            "sddpg-td:ddpg-live",
-            "--pair",
-            "sddpg-td:ddpg",
-            "--pair",
-            "ddpg-live:ddpg",
-            "--unscored",
-            "random",
-        ],
+    "stackelberg-td/verdicts-batch2.md": paper_budget_compare(
+        ["sddpg-td:ddpg-live", "sddpg-td:ddpg", "ddpg-live:ddpg"]
     ),
-    "stackelberg-td/verdicts-batch4.md": (
-        ["mujoco", "stackelberg-td"],
-        ["--steps", "300000", "--pair", "stsac:sac", "--unscored", "random"],
+    "stackelberg-td/verdicts-batch3.md": paper_budget_compare(ZHENG_DDPG_PAIRS),
+    "stackelberg-td/verdicts-batch3-seven-envs.md": paper_budget_compare(
+        ZHENG_DDPG_PAIRS, envs=SEVEN_ENVS
     ),
-    "stackelberg-td/verdicts-batch3.md": (
-        ["mujoco", "stackelberg-td"],
-        [
-            "--steps",
-            "300000",
-            "--pair",
-            "stddpg-zheng-actor-leads:ddpg-live",
-            "--pair",
-            "stddpg-zheng-actor-leads:ddpg",
-            "--pair",
-            "stddpg-zheng-critic-leads:ddpg-live",
-            "--pair",
-            "stddpg-zheng-critic-leads:ddpg",
-            "--unscored",
-            "random",
-        ],
-    ),
-    "stackelberg-td/verdicts-batch5-seven-envs.md": (
-        ["mujoco", "stackelberg-td"],
-        [
-            "--steps",
-            "300000",
-            "--envs",
-            "InvertedPendulum-v5,InvertedDoublePendulum-v5,Swimmer-v5,HalfCheetah-v5,"
-            "Reacher-v5,Walker2d-v5,Ant-v5",
-            "--pair",
-            "stsac-zheng:sac",
-            "--unscored",
-            "random",
-        ],
-    ),
-    "stackelberg-td/verdicts-batch3-seven-envs.md": (
-        ["mujoco", "stackelberg-td"],
-        [
-            "--steps",
-            "300000",
-            "--envs",
-            "InvertedPendulum-v5,InvertedDoublePendulum-v5,Swimmer-v5,HalfCheetah-v5,"
-            "Reacher-v5,Walker2d-v5,Ant-v5",
-            "--pair",
-            "stddpg-zheng-actor-leads:ddpg-live",
-            "--pair",
-            "stddpg-zheng-actor-leads:ddpg",
-            "--pair",
-            "stddpg-zheng-critic-leads:ddpg-live",
-            "--pair",
-            "stddpg-zheng-critic-leads:ddpg",
-            "--unscored",
-            "random",
-        ],
+    "stackelberg-td/verdicts-batch4.md": paper_budget_compare(["stsac:sac"]),
+    "stackelberg-td/verdicts-batch5-seven-envs.md": paper_budget_compare(
+        ["stsac-zheng:sac"], envs=SEVEN_ENVS
     ),
 }
 
