@@ -58,6 +58,17 @@ TABLES = {
             "ddpg,fsddpg,fsddpg-listing,fsddpg+sign=1,fsddpg+estimator=batch-mean",
         ],
     ),
+    "stackelberg-td-damping/tables.md": (
+        ["mujoco", "stackelberg-td-damping"],
+        [
+            "--steps",
+            "300000",
+            "--envs",
+            "InvertedPendulum-v5",
+            "--algos",
+            "ddpg,td3,fsddpg,fstd3,fsddpg+damping=1e-3,fsddpg+damping=1e-1,fsddpg+damping=10,fstd3+damping=1e-3,fstd3+damping=1e-1,fstd3+damping=10",
+        ],
+    ),
 }
 # the seven environments of the paper budget without Humanoid (a batch judged before its last)
 SEVEN_ENVS = (
