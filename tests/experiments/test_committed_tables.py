@@ -64,7 +64,7 @@ TABLES = {
             "--steps",
             "300000",
             "--envs",
-            "InvertedPendulum-v5",
+            "InvertedPendulum-v5,HalfCheetah-v5",
             "--algos",
             "ddpg,td3,fsddpg,fstd3,fsddpg+damping=1e-3,fsddpg+damping=1e-1,fsddpg+damping=10,fstd3+damping=1e-3,fstd3+damping=1e-1,fstd3+damping=10",
         ],
