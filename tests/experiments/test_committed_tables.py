@@ -66,7 +66,14 @@ TABLES = {
             "--envs",
             "InvertedPendulum-v5,HalfCheetah-v5",
             "--algos",
-            "ddpg,td3,fsddpg,fstd3,fsddpg+damping=1e-3,fsddpg+damping=1e-1,fsddpg+damping=10,fstd3+damping=1e-3,fstd3+damping=1e-1,fstd3+damping=10",
+            ",".join(
+                ["ddpg", "td3", "fsddpg", "fstd3"]
+                + [
+                    f"{a}+damping={lam}"
+                    for a in ("fsddpg", "fstd3")
+                    for lam in ("1e-3", "1e-1", "10")
+                ]
+            ),
         ],
     ),
 }

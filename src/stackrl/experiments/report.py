@@ -434,9 +434,9 @@ def random_returns_of(roots: Sequence[Path], envs: Sequence[str]) -> dict[str, f
     for env in missing:
         home = next((r for r in roots if env in has[r]), roots[0])
         homes.setdefault(home, []).append(env)
-    for home, missing in homes.items():
-        known = load_random_returns(home, missing)
-        out.update({e: known[e] for e in missing})
+    for home, its_envs in homes.items():
+        known = load_random_returns(home, its_envs)
+        out.update({e: known[e] for e in its_envs})
     return out
 
 
