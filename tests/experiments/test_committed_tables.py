@@ -42,7 +42,7 @@ TABLES = {
             "300000",
             "--algos",
             "ddpg,td3,ddpg-live,td3-live,sddpg-td,std3-td,stddpg-zheng-actor-leads,"
-            "stddpg-zheng-critic-leads,sac,stsac",
+            "stddpg-zheng-critic-leads,sac,stsac,stsac-zheng",
             "--unscored",
             "random",
         ],
@@ -113,6 +113,21 @@ VERDICTS = {
     "stackelberg-td/verdicts-batch4.md": paper_budget_compare(["stsac:sac"]),
     "stackelberg-td/verdicts-batch5-seven-envs.md": paper_budget_compare(
         ["stsac-zheng:sac"], envs=SEVEN_ENVS
+    ),
+    "stackelberg-td/verdicts-batch5.md": paper_budget_compare(["stsac-zheng:sac"]),
+    # section 4's full comparison: every pair of the protocol, one file
+    "stackelberg-td/verdicts.md": paper_budget_compare(
+        [
+            "std3-td:td3-live",
+            "std3-td:td3",
+            "sddpg-td:ddpg-live",
+            "sddpg-td:ddpg",
+            "stsac:sac",
+            "stsac-zheng:sac",
+            *ZHENG_DDPG_PAIRS,
+            "ddpg-live:ddpg",
+            "td3-live:td3",
+        ]
     ),
 }
 
