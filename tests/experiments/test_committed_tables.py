@@ -98,6 +98,9 @@ def paper_budget_compare(
     return ["mujoco", "stackelberg-td"], [*args, "--unscored", unscored]
 
 
+NO_CORRECTION = "stsac-zheng+curvature=none+damping_decay=0"
+ALPHA_ONLY = "sac+autotune=false+alpha=0.2"
+
 # committed verdict file -> (its sweep folders, in order; the rest of its `stackrl compare` command)
 VERDICTS = {
     "stackelberg-td/verdicts-batch1.md": paper_budget_compare(
@@ -128,6 +131,29 @@ VERDICTS = {
             "ddpg-live:ddpg",
             "td3-live:td3",
         ]
+    ),
+    # Amendment 6's exploratory arms on Ant-v5 (stsac-zheng less its correction; sac at alpha 0.2)
+    "stackelberg-td-ant-arms/verdicts.md": (
+        ["mujoco", "stackelberg-td", "stackelberg-td-ant-arms"],
+        [
+            "--steps",
+            "300000",
+            "--envs",
+            "Ant-v5",
+            *(
+                arg
+                for pair in (
+                    f"{NO_CORRECTION}:stsac-zheng",
+                    f"{NO_CORRECTION}:sac",
+                    f"{ALPHA_ONLY}:stsac-zheng",
+                    f"{ALPHA_ONLY}:sac",
+                    f"{ALPHA_ONLY}:{NO_CORRECTION}",
+                )
+                for arg in ("--pair", pair)
+            ),
+            "--unscored",
+            "random",
+        ],
     ),
 }
 
