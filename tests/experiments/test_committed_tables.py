@@ -90,12 +90,16 @@ ZHENG_DDPG_PAIRS = [
 
 
 def paper_budget_compare(
-    pairs: list[str], envs: str | None = None, unscored: str = "random"
+    pairs: list[str],
+    envs: str | None = None,
+    unscored: str = "random",
+    more_folders: tuple[str, ...] = (),
 ) -> tuple[list[str], list[str]]:
-    """The folders and the rest of the `stackrl compare` command of a paper-budget verdict file."""
+    """The folders and the rest of the `stackrl compare` command of a paper-budget verdict file
+    (`more_folders`: sweep folders merged after the paper budget's own two)."""
     args = ["--steps", "300000", *(["--envs", envs] if envs else [])]
     args += [arg for pair in pairs for arg in ("--pair", pair)]
-    return ["mujoco", "stackelberg-td"], [*args, "--unscored", unscored]
+    return ["mujoco", "stackelberg-td", *more_folders], [*args, "--unscored", unscored]
 
 
 NO_CORRECTION = "stsac-zheng+curvature=none+damping_decay=0"
@@ -133,27 +137,16 @@ VERDICTS = {
         ]
     ),
     # Amendment 6's exploratory arms on Ant-v5 (stsac-zheng less its correction; sac at alpha 0.2)
-    "stackelberg-td-ant-arms/verdicts.md": (
-        ["mujoco", "stackelberg-td", "stackelberg-td-ant-arms"],
+    "stackelberg-td-ant-arms/verdicts.md": paper_budget_compare(
         [
-            "--steps",
-            "300000",
-            "--envs",
-            "Ant-v5",
-            *(
-                arg
-                for pair in (
-                    f"{NO_CORRECTION}:stsac-zheng",
-                    f"{NO_CORRECTION}:sac",
-                    f"{ALPHA_ONLY}:stsac-zheng",
-                    f"{ALPHA_ONLY}:sac",
-                    f"{ALPHA_ONLY}:{NO_CORRECTION}",
-                )
-                for arg in ("--pair", pair)
-            ),
-            "--unscored",
-            "random",
+            f"{NO_CORRECTION}:stsac-zheng",
+            f"{NO_CORRECTION}:sac",
+            f"{ALPHA_ONLY}:stsac-zheng",
+            f"{ALPHA_ONLY}:sac",
+            f"{ALPHA_ONLY}:{NO_CORRECTION}",
         ],
+        envs="Ant-v5",
+        more_folders=("stackelberg-td-ant-arms",),
     ),
 }
 
