@@ -418,6 +418,11 @@ def cmd_compare(args: list[str]) -> int:
         help="a run that diverged before its first evaluation: random (scores R_random) "
         "or drop (left out)",
     )
+    parser.add_argument(
+        "--no-aggregate",
+        action="store_true",
+        help="per-environment verdicts only: no IQM, no verdict over the environments",
+    )
     ns = parser.parse_args(args)
     if ns.steps is not None and ns.steps < 1:
         raise UsageError(f"--steps={ns.steps}: must be an integer >= 1")
@@ -430,7 +435,15 @@ def cmd_compare(args: list[str]) -> int:
     from stackrl.train.files import atomic_write_bytes
 
     pairs = [parse_pair(p) for p in ns.pair]
-    text = compare_sweeps([Path(s) for s in ns.sweeps], pairs, ns.steps, ns.reps, envs, ns.unscored)
+    text = compare_sweeps(
+        [Path(s) for s in ns.sweeps],
+        pairs,
+        ns.steps,
+        ns.reps,
+        envs,
+        ns.unscored,
+        aggregate=not ns.no_aggregate,
+    )
     if ns.out is not None:
         atomic_write_bytes(Path(ns.out), text.encode())
     print(text, end="")

@@ -133,6 +133,20 @@ def test_cli_writes_what_it_prints(roots, capsys, tmp_path):
     assert printed == out.read_text() and "| y | td3 |" in printed
 
 
+def test_no_aggregate_keeps_the_per_environment_verdicts_and_draws_nothing_over_them(roots, capsys):
+    # y beats td3 and pays off with the aggregate; without it, the same rows and no verdict.
+    with_it = compare_sweeps(list(roots), [("y", "td3")], reps=300)
+    y = summary(with_it, "y", "td3")
+    assert y[3] == "beats" and y[7] == "yes"
+    without = compare_sweeps(list(roots), [("y", "td3")], reps=300, aggregate=False)
+    y = summary(without, "y", "td3")
+    assert y[2] == "–" and y[3] == "not drawn (per environment only)" and y[7] == "not drawn"
+    assert y[4] == "EnvA-v0, EnvB-v0, EnvC-v0" and y[5] == "–"
+    assert without.split("### y against td3", 1)[1] == with_it.split("### y against td3", 1)[1]
+    args = ["compare", *map(str, roots), "--pair", "y:td3", "--reps", "300", "--no-aggregate"]
+    assert main(args) == 0 and capsys.readouterr().out == without
+
+
 def test_beating_overall_with_one_environment_behind_does_not_pay_off(roots):
     # z is far ahead on A and B and a little behind on C: it beats td3, but does not pay off.
     base, new = roots

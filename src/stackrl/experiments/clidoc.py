@@ -56,7 +56,7 @@ def render() -> str:
         "stackrl table SWEEP_DIR [SWEEP_DIR ...] [--steps N] [--baseline td3] [--algos A,B]"
         " [--unscored drop|random] [--out FILE.md]",
         "stackrl compare SWEEP_DIR [SWEEP_DIR ...] --pair METHOD:BASE [--pair ...] [--steps N]"
-        " [--unscored random|drop]",
+        " [--unscored random|drop] [--no-aggregate]",
         "stackrl time --algos A,B --envs X,Y [--episodes 3] [--reference fsddpg] [--out F.csv]",
         "stackrl list",
         "stackrl sweep --algos A,B --envs X,Y --seeds 0-4 --steps N --out DIR [--backend ray]",

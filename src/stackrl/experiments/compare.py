@@ -22,6 +22,10 @@ last evaluation before it did):
   is not above random cannot be normalised: it is left out of the IQM, and the verdict says so;
 * X **pays off** against B where it beats B with no environment behind.
 
+``--no-aggregate`` draws the per-environment verdicts only (a budget with too few
+environments for an IQM to mean anything): the summary then says the aggregate and "pays
+off" are not drawn.
+
 With two or three seeds a side the bootstrap interval is narrow for what it knows (a sample
 of two has three resampled means): read such verdicts with that in mind. A non-finite final
 return is refused. The sweep folders are merged: an (environment, algorithm) must have its
@@ -104,13 +108,15 @@ def compare_pair(
     random_of: Callable[[], dict[str, float]],
     reps: int = 2000,
     unscored_as: str = "random",
+    aggregate: bool = True,
 ) -> dict:
     """The per-environment and aggregate verdicts of ``method`` against ``base``: one row per
-    environment where either has runs; the aggregate only when every such environment is
-    judged. ``random_of()`` gives the random policy's returns, asked for an aggregate. The
-    runs that diverged before their first evaluation, ``unscored``, are already in
-    ``complete`` as stand-ins with ``unscored_as="random"`` (:func:`with_stand_ins`); with
-    ``"drop"`` they are left out, and counted where that leaves too few seeds."""
+    environment where either has runs; the aggregate only when ``aggregate`` asks for it and
+    every such environment is judged. ``random_of()`` gives the random policy's returns,
+    asked for an aggregate. The runs that diverged before their first evaluation,
+    ``unscored``, are already in ``complete`` as stand-ins with ``unscored_as="random"``
+    (:func:`with_stand_ins`); with ``"drop"`` they are left out, and counted where that
+    leaves too few seeds."""
 
     def finals(env: str, algo: str) -> np.ndarray | None:
         """The final returns of ``algo`` on ``env`` in seed order, None if it has none."""
@@ -140,6 +146,8 @@ def compare_pair(
     not_judged = [r["env"] for r in rows if r["env"] not in judged]
     if not rows:
         out["verdict"] = "n/a (no environment has runs of either)"
+    elif not aggregate:
+        out["verdict"] = "not drawn (per environment only)"
     elif not_judged:
         out["verdict"] = "n/a (not judged: " + ", ".join(not_judged) + ")"
     else:
@@ -161,6 +169,7 @@ def compare_pair(
             out["verdict"] = side(out["lo"], out["hi"], 1.0, "beats", "worse")
     behind = [r["env"] for r in rows if r["verdict"] == "behind"]
     out["pays_off"] = out["verdict"] == "beats" and not behind
+    out["aggregate"] = aggregate
     return out
 
 
@@ -178,10 +187,12 @@ def compare_sweeps(
     reps: int = 2000,
     envs: Sequence[str] | None = None,
     unscored_as: str = "random",
+    aggregate: bool = True,
 ) -> str:
     """Markdown: a summary line per pair, then each pair's per-environment table. Only the
     environments ``envs`` if given. A run that diverged before its first evaluation scores
-    ``R_random`` (``unscored_as="random"``) or is left out (``"drop"``)."""
+    ``R_random`` (``unscored_as="random"``) or is left out (``"drop"``). With ``aggregate``
+    False, the per-environment verdicts only."""
     if unscored_as not in UNSCORED:
         raise ConfigError(f"--unscored={unscored_as!r}: must be one of {', '.join(UNSCORED)}")
     if not pairs:
@@ -217,7 +228,8 @@ def compare_sweeps(
     if unevaluated and unscored_as == "random":
         complete = with_stand_ins(complete, unevaluated, random_of())
     results = [
-        compare_pair(data, complete, unscored, m, b, random_of, reps, unscored_as) for m, b in pairs
+        compare_pair(data, complete, unscored, m, b, random_of, reps, unscored_as, aggregate)
+        for m, b in pairs
     ]
     budget = f"{steps} steps" if steps else "each environment's longest run"
     lines = [
@@ -239,10 +251,11 @@ def compare_sweeps(
             )
             if res["left_out"]:
                 iqm += f" (left out, the base not above random: {', '.join(res['left_out'])})"
+        paid = ("yes" if res["pays_off"] else "no") if res["aggregate"] else "not drawn"
         lines.append(
             f"| {res['method']} | {res['base']} | {iqm} | {res['verdict']} | "
             f"{', '.join(by['ahead']) or '–'} | {', '.join(by['behind']) or '–'} | "
-            f"{', '.join(level) or '–'} | {'yes' if res['pays_off'] else 'no'} |"
+            f"{', '.join(level) or '–'} | {paid} |"
         )
     for res in results:
         lines += [
