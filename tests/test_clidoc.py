@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import sys
 from pathlib import Path
 
 import pytest
@@ -17,9 +18,23 @@ ROOT = Path(__file__).parents[1]
 
 @pytest.mark.golden
 def test_committed_cli_reference_is_the_generated_one():
-    assert (ROOT / "docs" / "cli.md").read_text() == render(), (
+    committed, generated = (ROOT / "docs" / "cli.md").read_text(), render()
+    if sys.version_info[:2] != (3, 11):
+        # argparse formats --help differently across Python versions; the committed file is
+        # Python 3.11's (the Makefile's), so elsewhere only the part before the --help texts.
+        cut = "## The other commands"
+        committed, generated = committed.split(cut)[0], generated.split(cut)[0]
+    assert committed == generated, (
         "docs/cli.md is stale: run python -m stackrl.experiments.clidoc > docs/cli.md"
     )
+
+
+def test_the_reference_holds_every_command_s_help():
+    text = render()
+    for command in COMMANDS:
+        if command != "train":
+            assert f"### `stackrl {command}`" in text, command
+    assert "--no-aggregate" in text.split("### `stackrl compare`")[1]
 
 
 def test_every_field_and_its_help_text_appear_in_train_help(capsys, monkeypatch):

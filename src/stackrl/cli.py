@@ -156,10 +156,20 @@ def cmd_train(args: list[str]) -> int:
 
 
 def cmd_evaluate(args: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="stackrl evaluate", description="Evaluate a run.")
+    parser = argparse.ArgumentParser(
+        prog="stackrl evaluate",
+        description="Evaluate a run's policy (a run directory's latest checkpoint) over "
+        "deterministic episodes. Its episodes are seeded apart from training's evaluations, so "
+        "the return is not progress.csv's last row but an independent estimate of it.",
+    )
     parser.add_argument("path", help="run directory, checkpoint file, or file from Agent.save")
     parser.add_argument("--episodes", type=int, default=10, help="episodes to run (>= 1)")
-    parser.add_argument("--seed", type=int, default=None, help="seed of the first episode")
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="seed of the first episode, the next ones follow it (default: the run's seed + 20000)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--video", default=None, help="also render the episodes to this MP4")
     ns = parser.parse_args(args)

@@ -100,16 +100,29 @@ def test_table_final_best_iqm_and_incomplete(sweep):
     assert "| EnvA-v0 | fstd3 | -0.9 | 2 | 0.25 | 0.25 | 0.25 |" in diag
 
 
+def drop_columns(run, names):
+    """Rewrite a run's diagnostics.csv without the columns ``names``."""
+    diag = (run / "diagnostics.csv").read_text().splitlines()
+    cols = {diag[0].split(",").index(n) for n in names}
+    cut = [",".join(c for i, c in enumerate(ln.split(",")) if i not in cols) for ln in diag]
+    (run / "diagnostics.csv").write_text("\n".join(cut) + "\n")
+
+
 def test_one_seed_has_no_spread_and_older_runs_lack_the_saturation_column(sweep):
     run = sweep / "EnvA-v0" / "old" / "seed-0"
     write_run(run, 70)
-    diag = (run / "diagnostics.csv").read_text().splitlines()
-    col = diag[0].split(",").index("action_saturation")  # logged since the column existed
-    cut = [",".join(c for i, c in enumerate(ln.split(",")) if i != col) for ln in diag]
-    (run / "diagnostics.csv").write_text("\n".join(cut) + "\n")
+    drop_columns(run, ["action_saturation"])  # logged since the column existed
     table = table_sweep(sweep, reps=200)
     assert cell(table, "### Final", "EnvA-v0", "old") == "70.0 (1 seed: no spread) n=1"
     assert "| EnvA-v0 | old | -0.9 | 2 | 0.25 | 0.25 | – |" in table.split("### Diagnostics")[1]
+
+
+def test_a_family_that_logs_none_of_the_direction_metrics_gets_dashes(sweep):
+    run = sweep / "EnvA-v0" / "plain" / "seed-0"
+    write_run(run, 70)
+    drop_columns(run, ["cos_d_dpg", "d_norm", "dpg_norm", "critic_residual"])
+    table = table_sweep(sweep, reps=200)
+    assert "| EnvA-v0 | plain | – | – | 0.25 | – | 0.25 |" in table.split("### Diagnostics")[1]
 
 
 def test_an_ablation_run_on_fewer_environments_gets_its_own_iqm_table(sweep):

@@ -177,8 +177,16 @@ PRESETS = (
         "DDPG, two time scales: 10 critic updates per actor update",
         {**_DDPG, **_NONE, "critic_updates": 10},
     ),
-    AlgoPreset("sddpg", "Stackelberg DDPG: exact Hessian, dense solve", {**_DDPG, **_HESS_EXACT}),
-    AlgoPreset("std3", "Stackelberg TD3: exact Hessian, dense solve", {**_TD3, **_HESS_EXACT}),
+    AlgoPreset(
+        "sddpg",
+        "Stackelberg DDPG: exact Hessian, dense solve (small critics: --preset paper)",
+        {**_DDPG, **_HESS_EXACT},
+    ),
+    AlgoPreset(
+        "std3",
+        "Stackelberg TD3: exact Hessian, dense solve (small critics: --preset paper)",
+        {**_TD3, **_HESS_EXACT},
+    ),
     AlgoPreset("sddpg-cg", "SDDPG with 5 CG iterations on the Hessian", {**_DDPG, **_HESS_CG}),
     AlgoPreset("std3-cg", "STD3 with 5 CG iterations on the Hessian", {**_TD3, **_HESS_CG}),
     AlgoPreset("sddpg-bd", "SDDPG with the Hessian's diagonal (o=1)", {**_DDPG, **_HESS_BD}),

@@ -3,14 +3,18 @@
     python -m stackrl.experiments.clidoc > docs/cli.md
 
 `tests/test_clidoc.py` checks that the committed file equals this output and that every
-flag and its help text appear in `stackrl train --help`.
+flag and its help text appear in `stackrl train --help`. The other commands' flags are their
+`--help`, printed at a fixed width of 100 columns (argparse wraps to the terminal's).
 """
 
 from __future__ import annotations
 
 import ast
+import contextlib
 import dataclasses
 import inspect
+import io
+import os
 import textwrap
 
 from stackrl.algos.config import FAMILIES, HYPER_PRESETS, Config, resolve
@@ -38,6 +42,24 @@ def _value(v) -> str:
     if v is None:
         return "(none)"
     return str(v)
+
+
+def command_help(command: str, width: int = 100) -> str:
+    """What ``stackrl COMMAND --help`` prints, wrapped at ``width`` columns."""
+    from stackrl.cli import main
+
+    before = os.environ.get("COLUMNS")
+    os.environ["COLUMNS"] = str(width)
+    out = io.StringIO()
+    try:
+        with contextlib.redirect_stdout(out):
+            main([command, "--help"])
+    finally:
+        if before is None:
+            del os.environ["COLUMNS"]
+        else:
+            os.environ["COLUMNS"] = before
+    return out.getvalue()
 
 
 def render() -> str:
@@ -92,6 +114,14 @@ def render() -> str:
             if own:
                 sets = ", ".join(f"{k}={_value(v)}" for k, v in own.items())
                 lines.append(f"  * and for the {family.name} family: {sets}")
+    from stackrl.cli import COMMANDS
+
+    lines += ["", "## The other commands", ""]
+    lines.append("Each one's `--help`, as it prints it.")
+    for command in COMMANDS:
+        if command != "train":
+            lines += ["", f"### `stackrl {command}`", "", "```"]
+            lines += [*command_help(command).rstrip("\n").splitlines(), "```"]
     return "\n".join(lines) + "\n"
 
 

@@ -613,6 +613,10 @@ def _diagnostics_section(complete: dict[str, dict[str, list[Run]]]) -> list[str]
         "| follower residual², last 10% | actions at the bounds |",
         "|---|---|---|---|---|---|---|",
     ]
+
+    def col(rows, key):  # a column that a family (or an older run) does not log: "–"
+        return (r.get(key, math.nan) for r in rows)
+
     for env in sorted(complete):
         for algo in _algo_order(complete[env]):
             rows = [r for run in complete[env][algo] for r in run.diagnostics]
@@ -625,12 +629,12 @@ def _diagnostics_section(complete: dict[str, dict[str, list[Run]]]) -> list[str]
                 values = [v for v in values if math.isfinite(v)]
                 return f"{np.median(values):.3g}" if values else "–"
 
+            pairs = zip(col(rows, "d_norm"), col(rows, "dpg_norm"), strict=True)
+            ratio = (d / g for d, g in pairs if g > 0)
             lines.append(
-                f"| {env} | {algo} | {med(r['cos_d_dpg'] for r in rows)} | "
-                f"{med(r['d_norm'] / r['dpg_norm'] for r in rows if r['dpg_norm'] > 0)} | "
-                f"{med(r['critic_loss'] for r in tail)} | "
-                f"{med(r['critic_residual'] for r in tail)} | "
-                f"{med(r.get('action_saturation', math.nan) for r in rows)} |"
+                f"| {env} | {algo} | {med(col(rows, 'cos_d_dpg'))} | {med(ratio)} | "
+                f"{med(col(tail, 'critic_loss'))} | {med(col(tail, 'critic_residual'))} | "
+                f"{med(col(rows, 'action_saturation'))} |"
             )
     return lines
 

@@ -344,7 +344,13 @@ def cmd_sweep(args: list[str]) -> int:
     parser.add_argument("--seeds", default="0-4", help="e.g. 0-4 or 0,2,7")
     parser.add_argument("--steps", type=int, required=True)
     parser.add_argument("--out", required=True)
-    parser.add_argument("--preset", default="paper", choices=["paper", "standard"])
+    parser.add_argument(
+        "--preset",
+        default="paper",
+        choices=["paper", "standard"],
+        help="hyper-parameter preset (default: paper, the reproductions' size; "
+        "`stackrl train` defaults to standard)",
+    )
     parser.add_argument("--backend", default="local", choices=["local", "ray"])
     parser.add_argument("--address", default=None, help="Ray cluster address (ray backend)")
     parser.add_argument("--workers", type=int, default=1, help="parallel runs (local backend)")

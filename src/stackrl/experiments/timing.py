@@ -60,7 +60,12 @@ def cmd_time(args: list[str]) -> int:
     )
     parser.add_argument("--envs", required=True, help="comma-separated environment ids")
     parser.add_argument("--episodes", type=int, default=3, help="timed episodes per algorithm")
-    parser.add_argument("--preset", default="paper", choices=["paper", "standard"])
+    parser.add_argument(
+        "--preset",
+        default="paper",
+        choices=["paper", "standard"],
+        help="hyper-parameter preset (default: paper; `stackrl train` defaults to standard)",
+    )
     parser.add_argument("--reference", default="fsddpg", help="ratios are to this algorithm")
     parser.add_argument("--out", default=None, help="also write the numbers as CSV here")
     ns = parser.parse_args(args)
