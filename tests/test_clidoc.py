@@ -21,7 +21,8 @@ def test_committed_cli_reference_is_the_generated_one():
     committed, generated = (ROOT / "docs" / "cli.md").read_text(), render()
     if sys.version_info[:2] != (3, 11):
         # argparse formats --help differently across Python versions; the committed file is
-        # Python 3.11's (the Makefile's), so elsewhere only the part before the --help texts.
+        # Python 3.11's (the Makefile's and CI's), so elsewhere only the part before the
+        # --help texts is compared (test_the_reference_holds_every_command_s_help still runs).
         cut = "## The other commands"
         committed, generated = committed.split(cut)[0], generated.split(cut)[0]
     assert committed == generated, (
@@ -30,11 +31,14 @@ def test_committed_cli_reference_is_the_generated_one():
 
 
 def test_the_reference_holds_every_command_s_help():
-    text = render()
-    for command in COMMANDS:
-        if command != "train":
-            assert f"### `stackrl {command}`" in text, command
-    assert "--no-aggregate" in text.split("### `stackrl compare`")[1]
+    # Each section holds its own command's usage and flags, not an empty or another's block.
+    sections = render().split("### `stackrl ")[1:]
+    assert sorted(s.split("`")[0] for s in sections) == sorted(c for c in COMMANDS if c != "train")
+    for section in sections:
+        command = section.split("`")[0]
+        assert f"usage: stackrl {command} [-h]" in section, command
+    compare = next(s for s in sections if s.startswith("compare`"))
+    assert "--no-aggregate" in compare and "--pair PAIR" in compare
 
 
 def test_every_field_and_its_help_text_appear_in_train_help(capsys, monkeypatch):

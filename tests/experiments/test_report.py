@@ -123,6 +123,9 @@ def test_a_family_that_logs_none_of_the_direction_metrics_gets_dashes(sweep):
     drop_columns(run, ["cos_d_dpg", "d_norm", "dpg_norm", "critic_residual"])
     table = table_sweep(sweep, reps=200)
     assert "| EnvA-v0 | plain | – | – | 0.25 | – | 0.25 |" in table.split("### Diagnostics")[1]
+    plots = sweep / "plots"
+    assert main(["plot", str(sweep), "--envs", "EnvA-v0", "--out", str(plots)]) == 0
+    assert (plots / "EnvA-v0_diagnostics.png").stat().st_size > 0
 
 
 def test_an_ablation_run_on_fewer_environments_gets_its_own_iqm_table(sweep):

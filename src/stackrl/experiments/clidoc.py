@@ -4,7 +4,7 @@
 
 `tests/test_clidoc.py` checks that the committed file equals this output and that every
 flag and its help text appear in `stackrl train --help`. The other commands' flags are their
-`--help`, printed at a fixed width of 100 columns (argparse wraps to the terminal's).
+`--help`, printed with ``COLUMNS=100`` (argparse wraps to the terminal's width).
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ def _value(v) -> str:
 
 
 def command_help(command: str, width: int = 100) -> str:
-    """What ``stackrl COMMAND --help`` prints, wrapped at ``width`` columns."""
+    """What ``stackrl COMMAND --help`` prints with ``COLUMNS=width``."""
     from stackrl.cli import main
 
     before = os.environ.get("COLUMNS")
@@ -53,12 +53,14 @@ def command_help(command: str, width: int = 100) -> str:
     out = io.StringIO()
     try:
         with contextlib.redirect_stdout(out):
-            main([command, "--help"])
+            code = main([command, "--help"])
     finally:
         if before is None:
             del os.environ["COLUMNS"]
         else:
             os.environ["COLUMNS"] = before
+    if code != 0 or f"usage: stackrl {command}" not in out.getvalue():
+        raise RuntimeError(f"stackrl {command} --help exited {code}: {out.getvalue()!r}")
     return out.getvalue()
 
 

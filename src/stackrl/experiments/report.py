@@ -287,10 +287,11 @@ def _plot_diagnostics(algos: dict[str, list[Run]], env: str, out: Path, colors) 
             series: dict[float, list[float]] = {}
             for run in algos[algo]:
                 for r in run.diagnostics:
+                    # a family that does not log a metric, or a run older than it, lacks it
+                    value = r.get(key, math.nan)
                     if key == "d_norm":
-                        value = r[key] / r["dpg_norm"] if r["dpg_norm"] > 0 else math.nan
-                    else:  # runs logged before a metric existed lack its column
-                        value = r.get(key, math.nan)
+                        norm = r.get("dpg_norm", math.nan)
+                        value = value / norm if norm > 0 else math.nan
                     if math.isfinite(value):
                         series.setdefault(r["step"], []).append(value)
             if not series:
