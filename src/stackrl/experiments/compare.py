@@ -168,8 +168,8 @@ def compare_pair(
             out["seeds"] = n
             out["verdict"] = side(out["lo"], out["hi"], 1.0, "beats", "worse")
     behind = [r["env"] for r in rows if r["verdict"] == "behind"]
-    out["pays_off"] = out["verdict"] == "beats" and not behind
-    out["aggregate"] = aggregate
+    # None: not drawn (``aggregate`` off), as the aggregate it rests on
+    out["pays_off"] = out["verdict"] == "beats" and not behind if aggregate else None
     return out
 
 
@@ -251,7 +251,7 @@ def compare_sweeps(
             )
             if res["left_out"]:
                 iqm += f" (left out, the base not above random: {', '.join(res['left_out'])})"
-        paid = ("yes" if res["pays_off"] else "no") if res["aggregate"] else "not drawn"
+        paid = {True: "yes", False: "no", None: "not drawn"}[res["pays_off"]]
         lines.append(
             f"| {res['method']} | {res['base']} | {iqm} | {res['verdict']} | "
             f"{', '.join(by['ahead']) or '–'} | {', '.join(by['behind']) or '–'} | "

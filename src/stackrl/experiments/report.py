@@ -271,6 +271,18 @@ def _steps_axis(ax) -> None:
     ax.xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x / 1000:g}k" if x else "0"))
 
 
+def _logged(r: dict[str, float], key: str) -> float:
+    """A diagnostics row's ``key``: NaN where it lacks the column (a family that does not log
+    that metric, or a run older than it)."""
+    return r.get(key, math.nan)
+
+
+def _length_ratio(r: dict[str, float]) -> float:
+    """``|D| / |∇θJ|`` of a diagnostics row: NaN where ``|∇θJ|`` is 0 or not logged."""
+    norm = _logged(r, "dpg_norm")
+    return _logged(r, "d_norm") / norm if norm > 0 else math.nan
+
+
 def _plot_diagnostics(algos: dict[str, list[Run]], env: str, out: Path, colors) -> list[Path]:
     import matplotlib.pyplot as plt
 
@@ -287,11 +299,7 @@ def _plot_diagnostics(algos: dict[str, list[Run]], env: str, out: Path, colors) 
             series: dict[float, list[float]] = {}
             for run in algos[algo]:
                 for r in run.diagnostics:
-                    # a family that does not log a metric, or a run older than it, lacks it
-                    value = r.get(key, math.nan)
-                    if key == "d_norm":
-                        norm = r.get("dpg_norm", math.nan)
-                        value = value / norm if norm > 0 else math.nan
+                    value = _length_ratio(r) if key == "d_norm" else _logged(r, key)
                     if math.isfinite(value):
                         series.setdefault(r["step"], []).append(value)
             if not series:
@@ -616,7 +624,7 @@ def _diagnostics_section(complete: dict[str, dict[str, list[Run]]]) -> list[str]
     ]
 
     def col(rows, key):  # a column that a family (or an older run) does not log: "–"
-        return (r.get(key, math.nan) for r in rows)
+        return (_logged(r, key) for r in rows)
 
     for env in sorted(complete):
         for algo in _algo_order(complete[env]):
@@ -630,10 +638,9 @@ def _diagnostics_section(complete: dict[str, dict[str, list[Run]]]) -> list[str]
                 values = [v for v in values if math.isfinite(v)]
                 return f"{np.median(values):.3g}" if values else "–"
 
-            pairs = zip(col(rows, "d_norm"), col(rows, "dpg_norm"), strict=True)
-            ratio = (d / g for d, g in pairs if g > 0)
+            ratio = med(_length_ratio(r) for r in rows)  # med drops the NaNs
             lines.append(
-                f"| {env} | {algo} | {med(col(rows, 'cos_d_dpg'))} | {med(ratio)} | "
+                f"| {env} | {algo} | {med(col(rows, 'cos_d_dpg'))} | {ratio} | "
                 f"{med(col(tail, 'critic_loss'))} | {med(col(tail, 'critic_residual'))} | "
                 f"{med(col(rows, 'action_saturation'))} |"
             )
