@@ -60,3 +60,20 @@ def test_every_command_has_help_and_none_shows_an_escaped_percent_sign(capsys, m
         out = capsys.readouterr().out
         assert "usage" in out.lower(), command
         assert "%%" not in out, (command, out)
+
+
+def test_top_level_help_lists_every_command_with_flags_it_has(capsys, monkeypatch):
+    # `stackrl --help` (also the reference's synopsis) names each command once, in order, and
+    # every flag its one-line synopsis shows is one that command's --help has.
+    from stackrl.cli import USAGE
+
+    assert main(["--help"]) == 0 and capsys.readouterr().out == USAGE
+    rows = [line.split(None, 1) for line in USAGE.split("commands:\n")[1].splitlines()]
+    assert [name for name, _ in rows] == list(COMMANDS)
+    monkeypatch.setenv("COLUMNS", "400")
+    for name, what in rows:
+        assert main([name, "--help"]) == 0, name
+        help_text = capsys.readouterr().out
+        for flag in re.findall(r"--[a-z][a-z-]*", what):
+            assert re.search(rf"{flag}\b", help_text), (name, flag)
+    assert "`stackrl --help`" in render() and USAGE.rstrip("\n") in render()
