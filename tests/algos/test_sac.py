@@ -20,7 +20,7 @@ from tests.algos.common import as64, flat, rel_err
 from tests.core.reference import block_mask, numpy_cg
 
 OBS, ACT, B = 3, 2, 16
-SMALL = dict(actor_hidden=(5,), critic_hidden=(5,))  # |w| = 2 x 31 = 62 > B
+SMALL = dict(actor_hidden=(5,), critic_hidden=(5,))  # |w| = 2 x 36 = 72: 2B = 32 < |w| < 80
 
 
 def learner(algo="stsac", dtype="float64", **overrides):
@@ -113,6 +113,101 @@ def test_the_soft_backup_is_the_clipped_double_q_minus_alpha_log_pi_of_the_live_
     assert np.linalg.norm(flat(grad)) > 0
 
 
+def test_the_soft_backup_s_theta_derivative_is_that_of_the_formula_entropy_term_included():
+    # The TD follower's K1 is built from ∂y/∂θ: here the learner's directional derivative of y
+    # against a central finite difference of the backup written out from the networks alone
+    # (the live sample's action and its log-density, twin target critics), in float64; a
+    # stop-gradient on either path (the target critics' input or α log π) would fail it.
+    lrn = learner("sac")
+    state, b = state_of(lrn), batch()
+    with jax.enable_x64(True):
+        theta, target, b64 = as64((state.actor, state.critic_target, b))
+        alpha = jnp.float64(0.3)
+        xi_next = b64.noise[:, ACT:]
+
+        def by_hand(th):
+            mean, log_std = lrn.actor.apply(th, b64.next_obs)
+            log_std = jnp.clip(log_std, -20.0, 2.0)
+            u = mean + jnp.exp(log_std) * xi_next
+            act = jnp.asarray(lrn.center) + jnp.asarray(lrn.half_range) * jnp.tanh(u)
+            logp = jnp.sum(
+                -0.5 * xi_next**2
+                - log_std
+                - 0.5 * jnp.log(2 * jnp.pi)
+                - jnp.log1p(-(jnp.tanh(u) ** 2)),
+                -1,
+            )
+            q = jnp.stack(
+                [
+                    lrn.critic.apply(
+                        jax.tree_util.tree_map(lambda x, k=k: x[k], target), b64.next_obs, act
+                    )
+                    for k in range(2)
+                ]
+            )
+            return b64.rew + 0.99 * (1 - b64.term) * (q.min(0) - alpha * logp)
+
+        tf, unflat = ravel_pytree(theta)
+        v = jax.random.normal(jax.random.PRNGKey(3), tf.shape, jnp.float64)
+        eps = 1e-6
+        hand = jax.jit(lambda t: by_hand(unflat(t)))
+        fd = (hand(tf + eps * v) - hand(tf - eps * v)) / (2 * eps)
+        dy = jax.jit(
+            lambda a, t: jax.jvp(
+                lambda t: lrn.backup(unflat(t), target, a, b64, differentiable=True), (t,), (v,)
+            )[1]
+        )
+        got = dy(alpha, tf)
+        np.testing.assert_allclose(np.asarray(got), np.asarray(fd), rtol=1e-6, atol=1e-8)
+        # The entropy term's share of it is not negligible (else the check would not see it).
+        without = dy(jnp.float64(0.0), tf)
+        assert np.linalg.norm(np.asarray(got - without)) > 0.1 * np.linalg.norm(np.asarray(got))
+
+
+def test_stsac_direction_is_the_derivative_of_j_at_the_solved_follower():
+    # The implicit-function step itself, without the reference's formula: with the exact
+    # Hessian and damping λ, D is dJ(θ, w*(θ))/dθ for the follower w*(θ) = argmin_w L(θ, w) +
+    # (λ/2)|w - w̄|², with w̄ chosen so that the current w is its minimiser at θ. w* is solved by
+    # Newton's method at θ ± εv, and the central difference of J along v must be D·v; a flipped
+    # sign, a wrong cross term or a wrong K2 all fail it.
+    lam = 0.5
+    lrn = learner("stsac", curvature="hessian", solver="exact", damping=lam)
+    state, b = state_of(lrn), batch()
+    with jax.enable_x64(True):
+        theta, w, target, b64 = as64((state.actor, state.critic, state.critic_target, b))
+        alpha = jnp.exp(jnp.asarray(state.log_alpha, jnp.float64))
+        got, grad_j, *_ = jax.jit(lrn.direction)(theta, w, target, alpha, b64)
+        tf, ut = ravel_pytree(theta)
+        w0, uw = ravel_pytree(w)
+
+        def loss(t, wf):  # the critics' TD loss, Σ_k mean_i (Q_k - y(θ))²
+            y = lrn.backup(ut(t), target, alpha, b64, differentiable=True)
+            return jnp.sum(jnp.mean((lrn.q_all(uw(wf), b64.obs, b64.act) - y[None]) ** 2, 1))
+
+        w_bar = w0 + jax.grad(loss, 1)(tf, w0) / lam
+
+        def prox(t, wf):
+            return loss(t, wf) + 0.5 * lam * jnp.sum((wf - w_bar) ** 2)
+
+        @jax.jit
+        def solved_j(t):
+            wf = w0
+            for _ in range(8):
+                wf = wf - jnp.linalg.solve(jax.hessian(prox, 1)(t, wf), jax.grad(prox, 1)(t, wf))
+            return lrn.objective(ut(t), uw(wf), alpha, b64)[0], jnp.linalg.norm(
+                jax.grad(prox, 1)(t, wf)
+            )
+
+        v = jax.random.normal(jax.random.PRNGKey(5), tf.shape, jnp.float64)
+        eps = 1e-5
+        (jp, rp), (jm, rm) = solved_j(tf + eps * v), solved_j(tf - eps * v)
+        assert max(float(rp), float(rm)) < 1e-10  # the follower is solved
+        fd = (jp - jm) / (2 * eps)
+        d_v, g_v = float(flat(got) @ np.asarray(v)), float(flat(grad_j) @ np.asarray(v))
+        assert d_v == pytest.approx(float(fd), rel=1e-5)
+        assert abs(d_v - g_v) > 1e-2 * abs(d_v)  # the correction moves D·v off ∇θJ·v
+
+
 MODES = [
     dict(curvature="gauss-newton", solver="exact"),
     dict(curvature="gauss-newton", solver="block", block_size=1),
@@ -142,7 +237,6 @@ CASES = [
 ]
 
 
-@pytest.mark.parametrize("mode, size", CASES)
 @functools.cache
 def dense_reference(curvature: str, size: int):
     """``∇θJ, ∇wJ, K1, K2`` of the follower loss Σ_k mean_i (Q_k(s_i, a_i) - y_i(θ))² (both
