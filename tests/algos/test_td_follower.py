@@ -106,14 +106,33 @@ def test_td3_follower_holds_the_smoothing_noise_and_takes_the_clipped_minimum():
     lrn = learner("std3-td", dtype="float32")
     state, b = trained_state(lrn), batch()
     cfg = lrn.cfg
-    a = lrn.pi(state.actor, b.next_obs)
     half = (lrn.high - lrn.low) / 2
-    eps = jnp.clip(b.noise * cfg.target_noise, -cfg.noise_clip, cfg.noise_clip) * half
-    a = jnp.clip(a + eps, lrn.low, lrn.high)
-    q = jnp.min(lrn.q_all(state.critic_target, b.next_obs, a), axis=0)
-    want = b.rew + cfg.gamma * (1 - b.term) * q
+
+    def by_hand(theta, b=b, target=state.critic_target):
+        # The backup written out from the networks alone (not through Learner.backup).
+        eps = jnp.clip(b.noise * cfg.target_noise, -cfg.noise_clip, cfg.noise_clip) * half
+        a = jnp.clip(lrn.pi(theta, b.next_obs) + eps, lrn.low, lrn.high)
+        q = jnp.min(lrn.q_all(target, b.next_obs, a), axis=0)
+        return b.rew + cfg.gamma * (1 - b.term) * q
+
+    want = by_hand(state.actor)
     got = lrn.backup(state.actor, state.critic_target, b)
     np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-6, atol=1e-6)
+    # Its θ-derivative is that formula's, in float64, on a batch where the action clip holds
+    # some components at a bound and where the minimum is Q2 for some rows, so that a
+    # straight-through clip or a minimum whose gradient always takes Q1 would fail it.
+    with jax.enable_x64(True):
+        actor, target, b64 = as64((state.actor, state.critic_target, b))
+        smoothed = lrn.pi(actor, b64.next_obs) + jnp.clip(
+            b64.noise * cfg.target_noise, -cfg.noise_clip, cfg.noise_clip
+        ) * jnp.asarray(half)
+        a = jnp.clip(smoothed, lrn.low, lrn.high)
+        assert np.any(np.asarray(a != smoothed)) and np.any(np.asarray(a == smoothed))
+        q = np.asarray(lrn.q_all(target, b64.next_obs, a))
+        assert np.any(q[1] < q[0]) and np.any(q[0] < q[1])
+        ours = jax.jit(jax.jacobian(lambda t: lrn.backup(t, target, b64, True)))(actor)
+        theirs = jax.jit(jax.jacobian(lambda t: by_hand(t, b64, target)))(actor)
+        np.testing.assert_allclose(flat(ours), flat(theirs), rtol=1e-10, atol=1e-12)
     grad = jax.grad(lambda t: jnp.sum(lrn.backup(t, state.critic_target, b, True)))(state.actor)
     assert np.linalg.norm(flat(grad)) > 0
     stopped = jax.grad(lambda t: jnp.sum(lrn.backup(t, state.critic_target, b)))(state.actor)
@@ -141,12 +160,19 @@ def test_the_critic_step_uses_the_configured_backup_actor(backup_actor):
     )
 
 
+@pytest.mark.parametrize("twin", [False, True], ids=["one-critic", "twin-critics"])
 @pytest.mark.parametrize("solver", ["exact", "cg"])
-def test_critic_leader_gradient_is_the_dense_reference(solver):
+def test_critic_leader_gradient_is_the_dense_reference(solver, twin):
     # The critic's step with the actor as best-responding follower: its descent gradient is
-    # -D = ∇wL_q - (∂²L_π/∂w∂θ)(∂²L_π/∂θ² + λI)^-1 ∇θL_q, L_π = -J (Zheng et al.'s qleader).
+    # -D = ∇wL_q - (∂²L_π/∂w∂θ)(∂²L_π/∂θ² + λI)^-1 ∇θL_q, L_π = -J (Zheng et al.'s qleader);
+    # with twin critics the leader is both critics' TD loss and the follower's J is on Q1.
     lrn = learner(
-        "stddpg-zheng-critic-leads", solver=solver, cg_iters=8, damping=1e-2, damping_decay=0.0
+        "stddpg-zheng-critic-leads",
+        solver=solver,
+        cg_iters=8,
+        damping=1e-2,
+        damping_decay=0.0,
+        twin_critics=twin,
     )
     state, b = trained_state(lrn), batch()
     with jax.enable_x64(True):
@@ -173,6 +199,7 @@ def test_critic_leader_gradient_is_the_dense_reference(solver):
             loss_fn=follower_loss,
         )
         plain = jax.grad(leader_objective)(critic, actor)
+    assert lrn.n_critics == (2 if twin else 1)
     assert rel_err(jax.tree_util.tree_map(jnp.negative, grad), want) < 1e-6
     assert rel_err(want, plain) > 1e-3
     assert float(loss) == pytest.approx(-float(leader_objective(critic, actor)), rel=1e-6)
@@ -316,3 +343,55 @@ def test_a_td_follower_without_correction_is_the_live_actor_ablation():
     sa, _ = jax.jit(a._burst)(state, bs)
     sb, _ = jax.jit(b_._burst)(trained_state(b_), bs)
     np.testing.assert_array_equal(flat(sa), flat(sb))
+
+
+def test_std3_td_s_actor_follows_q1_of_the_updated_critics_every_second_step():
+    # Twin critics, policy delay 2: the third gradient step leaves the actor alone, the fourth
+    # moves it by Adam on -D against Q1 of the critics after that step's update (Adam's second
+    # step, which sees the direction's size, not only its sign); D against Q2 would differ.
+    lrn = learner("std3-td", dtype="float32")
+    assert lrn.n_critics == 2 and lrn.cfg.policy_delay == 2 and not lrn.cfg.simultaneous
+    step = jax.jit(lrn._burst)
+    state, _ = step(trained_state(lrn), batch(seed=3, grad_steps=2))
+    third, metrics = step(jax.tree_util.tree_map(jnp.copy, state), batch(seed=4, grad_steps=1))
+    assert float(metrics["actor_updated"][0]) == 0
+    np.testing.assert_array_equal(flat(third.actor), flat(state.actor))
+    bs = batch(seed=5, grad_steps=1)
+    fourth, metrics = step(jax.tree_util.tree_map(jnp.copy, third), bs)
+    assert float(metrics["actor_updated"][0]) == 1
+    b = jax.tree_util.tree_map(lambda x: x[0, 0], bs)
+    after, _ = jax.jit(lrn._critic_step)(third, b)
+    td_direction = jax.jit(lrn.td_direction)
+    moved = {}
+    for k in (0, 1):
+        w = jax.tree_util.tree_map(lambda x, k=k: x[k], after.critic)
+        d = td_direction(third.actor, w, third.critic_target, b)[0]
+        updates, _ = lrn.actor_tx.update(
+            jax.tree_util.tree_map(jnp.negative, d), third.actor_opt, third.actor
+        )
+        moved[k] = flat(jax.tree_util.tree_map(jnp.add, third.actor, updates))
+    np.testing.assert_allclose(flat(fourth.actor), moved[0], rtol=0, atol=1e-6)
+    assert np.max(np.abs(flat(fourth.actor) - moved[1])) > 1e-5
+
+
+def test_the_td_follower_presets_are_the_protocol_s_configuration():
+    # The values the reproduction's protocol pre-registers for each preset (and Zheng et al.'s
+    # code's, for theirs): a change to any of them changes what the committed runs mean.
+    for algo, twin in [("sddpg-td", False), ("std3-td", True)]:
+        cfg = resolve(algo, "paper")
+        assert (cfg.follower, cfg.curvature, cfg.solver, cfg.damping) == (
+            "td",
+            "gauss-newton",
+            "exact",
+            1e-2,
+        ), algo
+        assert cfg.backup_actor == "live" and cfg.twin_critics == twin and not cfg.simultaneous
+    for algo, follower in [
+        ("stddpg-zheng-actor-leads", "td"),
+        ("stddpg-zheng-critic-leads", "actor"),
+    ]:
+        cfg = resolve(algo, "paper")
+        assert cfg.follower == follower and cfg.backup_actor == "live", algo
+        assert (cfg.curvature, cfg.solver, cfg.cg_iters) == ("hessian", "cg", 10), algo
+        assert (cfg.damping, cfg.damping_decay, cfg.simultaneous) == (0.0, 1e5, True), algo
+        assert not cfg.twin_critics and cfg.target_noise == 0 and cfg.policy_delay == 1, algo
