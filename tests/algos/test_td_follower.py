@@ -295,6 +295,14 @@ def test_the_critic_leader_actor_takes_the_plain_dpg_step_at_the_pre_update_crit
     )
     want = jax.tree_util.tree_map(jnp.add, state.actor, updates)
     np.testing.assert_allclose(flat(new.actor), flat(want), rtol=0, atol=1e-6)
+    # (not the step at the critic after its update, which moves it elsewhere)
+    w_after = jax.tree_util.tree_map(lambda x: x[0], new.critic)
+    late = jax.grad(lambda t: jnp.mean(lrn.q(w_after, b.obs, lrn.pi(t, b.obs))))(state.actor)
+    updates, _ = lrn.actor_tx.update(
+        jax.tree_util.tree_map(jnp.negative, late), state.actor_opt, state.actor
+    )
+    wrong = jax.tree_util.tree_map(jnp.add, state.actor, updates)
+    assert np.max(np.abs(flat(new.actor) - flat(wrong))) > 1e-5
     # ... while the critic's step is Adam on the leader's corrected gradient, not on the plain
     # TD gradient.
     _, corrected, _ = jax.jit(lrn._critic_leader_gradient)(state, b)
