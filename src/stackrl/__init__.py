@@ -8,13 +8,21 @@ agent = stackrl.load("fstd3.npz")
 """
 
 from stackrl.algos.config import ALGOS, HYPER_PRESETS, Config, ConfigError, resolve
-from stackrl.train.agent import Agent, TrainingDiverged, TrainingInterrupted, load, make
+from stackrl.train.agent import (
+    Agent,
+    CheckpointWriteError,
+    TrainingDiverged,
+    TrainingInterrupted,
+    load,
+    make,
+)
 
 __version__ = "0.1.0"
 __all__ = [
     "ALGOS",
     "HYPER_PRESETS",
     "Agent",
+    "CheckpointWriteError",
     "Config",
     "ConfigError",
     "TrainingDiverged",

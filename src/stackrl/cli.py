@@ -519,7 +519,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
     from stackrl.algos.config import ConfigError
-    from stackrl.train.agent import TrainingDiverged
+    from stackrl.train.agent import CheckpointWriteError, TrainingDiverged
 
     try:
         return COMMANDS[command](rest)
@@ -529,6 +529,9 @@ def main(argv: list[str] | None = None) -> int:
     except TrainingDiverged as exc:
         print(f"stackrl {command}: {exc}", file=sys.stderr)
         return 3
+    except CheckpointWriteError as exc:
+        print(f"stackrl {command}: error: {exc}", file=sys.stderr)
+        return 1
     except SystemExit as exc:  # argument parsers exit 2 after printing their message
         return exc.code if isinstance(exc.code, int) else 2
     except KeyboardInterrupt:

@@ -160,3 +160,28 @@ def test_sigterm_during_set_up_stops_after_the_first_step_with_a_checkpoint(
     assert "stopped by SIGTERM at step 1; saved " in capsys.readouterr().err
     assert read_checkpoint(checkpoint_path(out))["loop"]["step"] == 1
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_a_checkpoint_that_cannot_be_written_is_one_line_exit_1(tmp_path, capsys, monkeypatch):
+    # The disk fills at the second checkpoint: one line naming the step and what to do, exit
+    # 1, the first checkpoint in place.
+    import os
+
+    real, calls = os.replace, []
+
+    def replace(src, dst):
+        if str(dst).endswith("state.npz"):
+            calls.append(dst)
+            if len(calls) == 2:
+                raise OSError(28, "No space left on device")
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", replace)
+    out = tmp_path / "run"
+    args = ["--steps", "600", "--start-steps", "100", "--update-after", "500"]
+    args += ["--eval-every", "300", "--eval-episodes", "1"]
+    assert main(["train", *FAST, *args, "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("stackrl train: error: writing the checkpoint of step 600")
+    assert "No space left on device; the previous checkpoint is intact" in err
+    assert [p.name for p in (out / "checkpoint").iterdir()] == ["state.npz"]

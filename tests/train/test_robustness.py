@@ -9,7 +9,7 @@ import pytest
 
 import stackrl
 from stackrl.train.agent import TrainingDiverged
-from tests.train.helpers import fast_agent, read_rows
+from tests.train.helpers import fast_agent, leaves, read_rows
 
 
 def poison_next_bursts(agent, count):
@@ -88,6 +88,95 @@ def test_a_run_stopped_by_divergence_goes_on_when_resumed_with_rollback(tmp_path
     other = fast_agent("fsddpg", seed=0, steps=3000, on_divergence="rollback", critic_lr=0.5)
     with pytest.raises(stackrl.ConfigError, match="critic_lr"):
         other.attach(tmp_path / "run", resume=True)
+
+
+def test_a_kill_after_a_rollback_replays_it_and_logs_it_once(tmp_path):
+    # Killed (SIGKILL: the files as they are on disk, copied mid-run) after a rollback and
+    # before the next checkpoint, the run resumes from the checkpoint before the divergence,
+    # meets it again and rolls back again: the same run, and divergence.log says it once.
+    import shutil
+
+    agent = fast_agent("fstd3", seed=0, on_divergence="rollback", steps=3000)
+    agent.attach(tmp_path / "run")
+    agent.learn(2000)
+    poison_next_bursts(agent, 1)
+    real_add = agent.buffer.add
+
+    def add(*args):
+        real_add(*args)
+        if agent.step == 2499 and agent.rollbacks == 1:
+            shutil.copytree(tmp_path / "run", tmp_path / "killed")
+
+    agent.buffer.add = add
+    agent.learn()
+    assert agent.rollbacks == 1 and (tmp_path / "killed").exists()
+    log = (tmp_path / "run" / "divergence.log").read_text()
+    assert log.count("\n") == 1 and log == (tmp_path / "killed" / "divergence.log").read_text()
+    again = fast_agent("fstd3", seed=0, on_divergence="rollback", steps=3000)
+    again.attach(tmp_path / "killed", resume=True)
+    assert again.step == 2000 and again.rollbacks == 0
+    poison_next_bursts(again, 1)  # the same divergence, replayed
+    again.learn()
+    assert again.rollbacks == 1 and (tmp_path / "killed" / "divergence.log").read_text() == log
+    for a, b in zip(leaves(agent.state), leaves(again.state), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_a_failed_checkpoint_write_keeps_the_last_one_and_leaves_no_temporary(
+    tmp_path, monkeypatch
+):
+    # The disk fills while the checkpoint at 2000 is written: the error says so, the one at
+    # 1000 is intact and resumes to the straight run, and no partial file is left.
+    import os
+
+    kw = dict(seed=1, steps=3000)
+    straight = fast_agent(**kw)
+    straight.attach(tmp_path / "straight")
+    straight.learn()
+    agent = fast_agent(**kw)
+    agent.attach(tmp_path / "run")
+    agent.learn(1000)
+    real = os.replace
+
+    def replace(src, dst):
+        if str(dst).endswith("state.npz"):
+            raise OSError(28, "No space left on device")
+        return real(src, dst)
+
+    monkeypatch.setattr(os, "replace", replace)
+    message = "step 2000 .*No space left.*intact"
+    with pytest.raises(stackrl.CheckpointWriteError, match=message) as err:
+        agent.learn()
+    monkeypatch.undo()
+    assert "\n" not in str(err.value)
+    folder = tmp_path / "run" / "checkpoint"
+    assert [p.name for p in folder.iterdir()] == ["state.npz"]
+    again = fast_agent(**kw)
+    again.attach(tmp_path / "run", resume=True)
+    assert again.step == 1000
+    again.learn()
+    for a, b in zip(leaves(straight.state), leaves(again.state), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_temporaries_of_a_killed_write_are_removed_on_resume_and_nothing_else(tmp_path):
+    agent = fast_agent(seed=0, steps=1000)
+    agent.attach(tmp_path / "run")
+    agent.learn()
+    agent.close()
+    run = tmp_path / "run"
+    stale = [run / "checkpoint" / ".state.npz.k1ll3d.tmp", run / ".config.json.abc123.tmp"]
+    theirs = [run / ".notes.tmp", run / "checkpoint" / ".other.npz.x.tmp", run / "notes.txt"]
+    for path in stale + theirs:
+        path.write_bytes(b"partial")
+    # A refused resume (another configuration) leaves the directory as it was ...
+    with pytest.raises(stackrl.ConfigError, match="critic_lr"):
+        fast_agent(seed=0, steps=2000, critic_lr=0.5).attach(run, resume=True)
+    assert all(p.exists() for p in stale + theirs)
+    # ... and an accepted one removes only the temporaries of its own files.
+    again = fast_agent(seed=0, steps=2000)
+    again.attach(run, resume=True)
+    assert not any(p.exists() for p in stale) and all(p.exists() for p in theirs)
 
 
 def test_rollbacks_are_bounded(tmp_path):

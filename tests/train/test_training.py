@@ -63,7 +63,11 @@ def test_act_identical_after_save_and_load(tmp_path):
     assert loaded.cfg == agent.cfg
 
 
-@pytest.mark.parametrize("algo", ["td3", "fstd3", "stddpg-zheng-critic-leads"])
+# Both families: the SAC family's temperature (log α, its Adam state) with autotuning, and
+# stsac-zheng's fixed α, go through the checkpoint too.
+@pytest.mark.parametrize(
+    "algo", ["td3", "fstd3", "stddpg-zheng-critic-leads", "sac", "stsac-zheng"]
+)
 def test_resume_gives_the_same_run_as_straight(tmp_path, algo):
     straight = fast_agent(algo, seed=2, steps=4000, eval_every=1000)
     straight.attach(tmp_path / "straight")
@@ -261,9 +265,10 @@ def test_a_checkpoint_older_than_a_field_resumes_only_with_its_default(tmp_path)
 
 def test_request_stop_saves_at_that_step_and_resuming_there_is_the_straight_run(tmp_path):
     """What SIGINT/SIGTERM do on the command line: stop after the current step, wherever it
-    falls (here mid-episode, between update bursts and between evaluations), with a
-    checkpoint saved there, from which the run goes on as if never stopped."""
-    kw = dict(seed=2, steps=3000, eval_every=1000)
+    falls (here mid-episode, between update bursts and between evaluations, with a replay
+    buffer that has wrapped around), with a checkpoint saved there, from which the run goes on
+    as if never stopped: the same state, progress rows and diagnostics rows."""
+    kw = dict(seed=2, steps=3000, eval_every=1000, buffer_size=700)
     straight = fast_agent("fstd3", **kw)
     straight.attach(tmp_path / "straight")
     straight.learn()
@@ -273,6 +278,7 @@ def test_request_stop_saves_at_that_step_and_resuming_there_is_the_straight_run(
     with pytest.raises(stackrl.TrainingInterrupted, match="stopped by a test at step 1733"):
         first.learn()
     assert first.step == 1733 and first.obs is not None  # mid-episode
+    assert first.buffer.size == 700 and first.buffer.ptr == 1733 % 700  # wrapped twice
     assert [r["step"] for r in read_rows(tmp_path / "stopped" / "progress.csv")] == ["1000"]
     second = fast_agent("fstd3", **kw)
     second.attach(tmp_path / "stopped", resume=True)
@@ -282,6 +288,12 @@ def test_request_stop_saves_at_that_step_and_resuming_there_is_the_straight_run(
     rows = read_rows(tmp_path / "stopped" / "progress.csv")
     assert [r["step"] for r in rows] == ["1000", "2000", "3000"]
     assert_same_rows(read_rows(tmp_path / "straight" / "progress.csv"), rows)
+    # The diagnostics' running means at the stop (inside the window of the row at 2000, one
+    # every log_every = 500 steps) are resumed.
+    diag = [read_rows(tmp_path / name / "diagnostics.csv") for name in ("straight", "stopped")]
+    assert [r["step"] for r in diag[1]] == [r["step"] for r in diag[0]]
+    assert {"1500", "2000"} <= {r["step"] for r in diag[1]}
+    assert_same_rows(*diag)
     # Without a run directory nothing is saved; a stop asked for before learn() is honoured
     # after its first step, and once honoured it is forgotten.
     free = fast_agent("td3", seed=0, steps=600)

@@ -36,7 +36,7 @@ from stackrl.algos.config import Config, ConfigError, resolve, validate
 from stackrl.train import checkpoint, envs
 from stackrl.train.buffer import ReplayBuffer
 from stackrl.train.checkpoint import checkpoint_path
-from stackrl.train.files import atomic_write_bytes
+from stackrl.train.files import atomic_write_bytes, keep_first_lines, stale_temporaries
 from stackrl.train.lock import LOCK_NAME, RunLock, remove_created_dirs
 from stackrl.train.logs import RunLogs, RunningMeans
 
@@ -45,6 +45,11 @@ __all__ = ["Agent", "TrainingDiverged", "TrainingInterrupted", "checkpoint_path"
 
 class TrainingDiverged(RuntimeError):
     """A loss, direction or parameter became NaN or Inf."""
+
+
+class CheckpointWriteError(OSError):
+    """Writing a checkpoint failed (a full disk, a removed directory); the one before it is
+    left as it was, since a checkpoint is replaced only by a complete new one."""
 
 
 class TrainingInterrupted(RuntimeError):
@@ -251,7 +256,12 @@ class Agent:
     def _attach_locked(self, out: Path, resume: bool, existed: bool) -> None:
         ckpt = checkpoint_path(out)
         ours = {"config.json", "progress.csv", "diagnostics.csv", "tb", "checkpoint", LOCK_NAME}
-        present = {p.name for p in out.iterdir()}
+        # A kill during an atomic write leaves its temporary file: not the run's data.
+        stale = [
+            *stale_temporaries(out, ours | {"divergence.log"}),
+            *stale_temporaries(out / "checkpoint", {checkpoint.FILE}),
+        ]
+        present = {p.name for p in out.iterdir()} - {p.name for p in stale}
         killed_early = existed and present <= ours
         if resume and not ckpt.exists() and killed_early:
             # Killed before its first checkpoint: nothing was saved, so it starts again.
@@ -264,6 +274,8 @@ class Agent:
             if not ckpt.exists():
                 raise ConfigError(f"--resume: no checkpoint at {ckpt}")
             self._load_checkpoint(ckpt)
+            # A rollback after this checkpoint is replayed, and logged again, from here.
+            keep_first_lines(out / "divergence.log", self.rollbacks)
             print(f"stackrl: resuming {out} at step {self.step}", file=sys.stderr)
         elif present - {LOCK_NAME}:
             raise ConfigError(
@@ -276,6 +288,8 @@ class Agent:
             probe.unlink()
         except OSError as exc:
             raise ConfigError(f"--out={str(out)!r} cannot be written: {exc.strerror}") from None
+        for path in stale:  # under the run lock, so no other writer's
+            path.unlink(missing_ok=True)
         self.out = out
         self._write_config()
         self._logs = RunLogs(out, self.learner.metrics, self.cfg, self.step if resume else None)
@@ -516,7 +530,15 @@ class Agent:
         (:mod:`stackrl.train.checkpoint`)."""
         if self.out is None:
             raise ConfigError("save_checkpoint: the agent has no run directory (attach one)")
-        checkpoint.write(checkpoint.write_path(self.out), self._snapshot(include_buffer=True))
+        path = checkpoint.write_path(self.out)
+        try:
+            checkpoint.write(path, self._snapshot(include_buffer=True))
+        except OSError as exc:
+            raise CheckpointWriteError(
+                f"writing the checkpoint of step {self.step} to {path} failed: "
+                f"{exc.strerror or exc}; the previous checkpoint is intact (free the space, "
+                "then --resume continues from it)"
+            ) from exc
 
     def save(self, path: str | Path, include_buffer: bool = False) -> None:
         """Save configuration and parameters (and, optionally, the replay buffer and loop) to

@@ -29,6 +29,32 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         raise
 
 
+def stale_temporaries(folder: Path, names: set[str]) -> list[Path]:
+    """The temporary files that :func:`atomic_write_bytes` left in ``folder`` for a file named
+    in ``names`` when it was killed mid-write (they are as large as the file: a checkpoint
+    holds the replay buffer). Only a process that holds the folder's run lock may remove
+    them: another writer's would be in use."""
+    if not Path(folder).is_dir():
+        return []
+    return sorted(
+        p
+        for p in Path(folder).glob(".*.tmp")
+        if any(p.name.startswith(f".{name}.") for name in names)
+    )
+
+
+def keep_first_lines(path: Path, n: int) -> None:
+    """Keep the first ``n`` lines of ``path`` (an append-only log of events, one a line, of
+    which a resumed checkpoint had seen ``n``: the later ones are replayed); no file, or no
+    more lines than that, leaves it as it is."""
+    path = Path(path)
+    if not path.exists():
+        return
+    lines = path.read_text().splitlines(keepends=True)
+    if len(lines) > n:
+        atomic_write_bytes(path, "".join(lines[:n]).encode())
+
+
 def atomic_pickle(path: Path, obj: Any) -> None:
     atomic_write_bytes(path, pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
 
