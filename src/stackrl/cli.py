@@ -111,11 +111,21 @@ def _one_line(panel: str, prog: str) -> str:
 
 
 def cmd_train(args: list[str]) -> int:
+    from dataclasses import fields
+
     import tyro
 
-    from stackrl.algos.config import Config, resolve, validate
+    from stackrl.algos.config import Config, foreign_hint, resolve, validate
 
     algo, preset, rest = _split_preselectors(args)
+    # Another library's name for a setting: say stackrl's (flags are fields, dashed).
+    for arg in rest:
+        name = arg[2:].split("=")[0].replace("-", "_") if arg.startswith("--") else ""
+        if name not in {f.name for f in fields(Config)} and foreign_hint([name]):
+            raise UsageError(
+                f"unrecognized option {arg.split('=')[0]}{foreign_hint([name])}; flags are "
+                "those fields with dashes (see stackrl train --help)"
+            )
     default = resolve(algo, preset)
     cfg = _tyro_cli(
         tyro,

@@ -38,6 +38,13 @@ FAST = ["--preset", "paper", "--no-progress", "--no-tensorboard"]
         (["--actor-hidden", "1", "x"], "--actor-hidden: Could not find valid parse"),
         (["--stesp", "10"], "unrecognized options: --stesp, 10; perhaps you meant --steps"),
         (["--no-such-flag"], "unrecognized options: --no-such-flag (see stackrl train --help)"),
+        # SB3's, SBX's and CleanRL's names for a setting are answered with stackrl's.
+        (
+            ["--algo", "sac", "--ent-coef", "0.2"],
+            "--ent-coef; ent_coef is stackrl's alpha (a fixed",
+        ),
+        (["--learning-starts=100"], "learning_starts is stackrl's start_steps"),
+        (["--policy_noise", "0.1"], "policy_noise is stackrl's target_noise"),
         (["--algo", "std3-td", "--follower", "critic"], "choose one of paper, td, actor"),
         (
             ["--algo", "stddpg-zheng-critic-leads", "--solver", "exact", "--damping", "1e-3"]
@@ -185,3 +192,18 @@ def test_a_checkpoint_that_cannot_be_written_is_one_line_exit_1(tmp_path, capsys
     assert err.startswith("stackrl train: error: writing the checkpoint of step 600")
     assert "No space left on device; the previous checkpoint is intact" in err
     assert [p.name for p in (out / "checkpoint").iterdir()] == ["state.npz"]
+
+
+def test_another_library_s_name_is_answered_in_python_too():
+    import dataclasses
+
+    import stackrl
+    from stackrl.algos.config import FOREIGN_NAMES, Config
+
+    names = {f.name for f in dataclasses.fields(Config)}
+    assert not set(FOREIGN_NAMES) & names  # none of them is a field of ours ...
+    for hint in FOREIGN_NAMES.values():  # ... and each names fields that are
+        assert hint.split(" ")[0] in names, hint
+    with pytest.raises(stackrl.ConfigError, match="q_lr is stackrl's critic_lr") as err:
+        stackrl.make("sac", q_lr=1e-3)
+    assert "\n" not in str(err.value)

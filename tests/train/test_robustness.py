@@ -363,7 +363,7 @@ def test_divergence_message_names_every_non_finite_quantity():
     )
     assert _divergence(dict(ok), False) == "a parameter of the actor or critic is NaN or Inf"
     two = {**ok, "actor_objective": float("nan"), "dpg_norm": float("inf")}
-    assert _divergence(two, True) == "actor_objective is nan, the DPG gradient is inf"
+    assert _divergence(two, True) == "actor_objective is nan, the plain actor gradient ∇θJ is inf"
     # Without actor updates the actor's metrics are NaN by definition, not by divergence.
     idle = {**ok, "actor_updates": 0, "d_norm": float("nan"), "dpg_norm": float("nan")}
     assert _divergence(idle, True) is None

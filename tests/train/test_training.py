@@ -49,8 +49,9 @@ def test_same_seed_same_numbers(tmp_path):
     assert any(ra["critic_loss"] != r["critic_loss"] for ra, r in zip(rows[0], rc, strict=True))
 
 
-def test_act_identical_after_save_and_load(tmp_path):
-    agent = fast_agent(seed=1)
+@pytest.mark.parametrize("algo", ["td3", "sac"])
+def test_act_identical_after_save_and_load(tmp_path, algo):
+    agent = fast_agent(algo, seed=1)
     agent.learn(1500)
     obs = np.random.default_rng(0).normal(size=(32, agent.obs_dim)).astype(np.float32)
     before = agent.act(obs)
@@ -61,6 +62,7 @@ def test_act_identical_after_save_and_load(tmp_path):
     # from row 0 of a 32-row one.
     np.testing.assert_array_equal(loaded.act(obs[0]), agent.act(obs[0]))
     assert loaded.cfg == agent.cfg
+    assert_same_state(agent, loaded)  # SAC's temperature (log α, its Adam state) too
 
 
 # Both families: the SAC family's temperature (log α, its Adam state) with autotuning, and

@@ -94,7 +94,8 @@ class StackelbergFields:
     """The Stackelberg correction of the core, shared by every family."""
 
     curvature: str = "none"
-    """Stackelberg correction: `none` (DPG), `hessian` (S*), `gauss-newton` (FS*)."""
+    """Stackelberg correction: `none` (the plain actor gradient: DPG, or SAC's reparameterised
+    one), `hessian` (S*), `gauss-newton` (FS*)."""
     solver: str = "block"
     """How (K2 + damping I)^-1 dJ/dw is formed: `exact`, `block`, `cg`."""
     block_size: int = 1
@@ -215,6 +216,36 @@ def hyper_preset(algo: str, preset: str) -> dict[str, Any]:
     return {**HYPER_PRESETS[preset], **FAMILY_OF[algo].hyper_presets.get(preset, {})}
 
 
+# Names that Stable-Baselines3, SBX or CleanRL give a setting that stackrl names otherwise,
+# for the message that refuses them.
+FOREIGN_NAMES: dict[str, str] = {
+    "ent_coef": "alpha (a fixed ent_coef=0.2 is alpha 0.2 with autotune off; 'auto_0.2' is "
+    "alpha 0.2 with autotune on, the default)",
+    "target_entropy": "target_entropy_per_dim (per action dimension; -1 is SB3's -dim(A))",
+    "learning_rate": "actor_lr and critic_lr (and alpha_lr in the SAC family)",
+    "policy_lr": "actor_lr",
+    "q_lr": "critic_lr",
+    "policy_noise": "target_noise (in units of the action half-range)",
+    "target_policy_noise": "target_noise (in units of the action half-range)",
+    "target_noise_clip": "noise_clip (in units of the action half-range)",
+    "exploration_noise": "expl_noise (in units of the action half-range)",
+    "action_noise": "expl_noise (Gaussian, in units of the action half-range)",
+    "learning_starts": "start_steps (random actions) and update_after (the first update)",
+    "train_freq": "update_every (each burst makes update_every gradient steps)",
+    "gradient_steps": "update_every (each burst makes update_every gradient steps)",
+    "policy_frequency": "policy_delay",
+    "total_timesteps": "steps",
+    "net_arch": "actor_hidden and critic_hidden",
+    "policy_kwargs": "actor_hidden and critic_hidden",
+}
+
+
+def foreign_hint(names: list[str]) -> str:
+    """``"; ent_coef is stackrl's alpha (...)"`` for the names of :data:`FOREIGN_NAMES` among
+    ``names``, or ``""``."""
+    return "".join(f"; {n} is stackrl's {FOREIGN_NAMES[n]}" for n in names if n in FOREIGN_NAMES)
+
+
 def resolve(algo: str, preset: str = "standard", **overrides: Any) -> Config:
     """Defaults, then the hyper-parameter preset, the algorithm preset, then overrides."""
     if algo not in ALGOS:
@@ -224,7 +255,9 @@ def resolve(algo: str, preset: str = "standard", **overrides: Any) -> Config:
     names = {f.name for f in dataclasses.fields(Config)}
     unknown = sorted(set(overrides) - names)
     if unknown:
-        raise ConfigError(f"unknown config fields {unknown}; valid fields: {sorted(names)}")
+        raise ConfigError(
+            f"unknown config fields {unknown}{foreign_hint(unknown)}; valid fields: {sorted(names)}"
+        )
     data = {**hyper_preset(algo, preset), **ALGOS[algo].settings, **overrides}
     cfg = Config(
         algo=algo, preset=preset, **{k: v for k, v in data.items() if k not in ("algo", "preset")}

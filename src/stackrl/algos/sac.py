@@ -73,7 +73,8 @@ class SACFields:
 
     alpha: float = 1.0
     """SAC's entropy temperature α: its initial value, or its value throughout with
-    --no-autotune."""
+    --no-autotune (SB3's fixed ent_coef=0.2 is --alpha 0.2 --no-autotune; its 'auto_0.2' is
+    --alpha 0.2)."""
     autotune: bool = True
     """Tune α so that the policy's entropy tends to the target (SAC's automatic temperature)."""
     alpha_lr: float = 1e-3

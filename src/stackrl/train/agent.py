@@ -651,7 +651,7 @@ def _divergence(
     means over the burst's updates, so once one update leaves a NaN every later one is NaN too,
     and the list cannot say what went first: ``benchmarks/divergence_replay.py`` replays the
     burst a step at a time for that."""
-    labels = {"d_norm": "the actor direction |D|", "dpg_norm": "the DPG gradient"}
+    labels = {"d_norm": "the actor direction |D|", "dpg_norm": "the plain actor gradient ∇θJ"}
     bad = [
         f"{labels.get(name, name)} is {summary[name][0]}"
         for name in checked
