@@ -77,3 +77,22 @@ def test_top_level_help_lists_every_command_with_flags_it_has(capsys, monkeypatc
         for flag in re.findall(r"--[a-z][a-z-]*", what):
             assert re.search(rf"{flag}\b", help_text), (name, flag)
     assert "`stackrl --help`" in render() and USAGE.rstrip("\n") in render()
+
+
+def test_list_names_every_algorithm_and_what_a_family_changes_in_a_preset(capsys):
+    from stackrl.algos.config import ALGOS, HYPER_PRESETS, resolve
+
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    lines = out.splitlines()
+    for name, preset in ALGOS.items():
+        assert any(line.split()[:2] == ["algo", name] for line in lines), name
+        assert preset.summary in out, name
+    # Under the standard preset, the SAC family's own step size and warm-up, as resolve gives
+    # them (they differ from the preset's own, which the preset's line shows).
+    sac, base = resolve("sac", "standard"), HYPER_PRESETS["standard"]
+    assert sac.critic_lr != base["critic_lr"] and sac.start_steps != base["start_steps"]
+    family_line = lines[lines.index(next(x for x in lines if x.startswith("preset  standard"))) + 1]
+    assert "the sac family:" in family_line
+    assert f"critic_lr {sac.critic_lr:g}" in family_line
+    assert f"start_steps {sac.start_steps:g}" in family_line

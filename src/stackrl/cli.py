@@ -210,7 +210,7 @@ def cmd_evaluate(args: list[str]) -> int:
 
 
 def cmd_list(args: list[str]) -> int:
-    from stackrl.algos.config import ALGOS, HYPER_PRESETS
+    from stackrl.algos.config import ALGOS, FAMILIES, HYPER_PRESETS
 
     argparse.ArgumentParser(
         prog="stackrl list",
@@ -225,6 +225,15 @@ def cmd_list(args: list[str]) -> int:
             f"preset  {name:<{width}} {hidden} networks, lr {values['actor_lr']:g}, "
             f"batch {values['batch_size']}, update every {values['update_every']}"
         )
+        for family in FAMILIES:  # what a family's own values change (SAC's step sizes, ...)
+            own = {
+                k: v
+                for k, v in family.hyper_presets.get(name, {}).items()
+                if values.get(k) != v and k in values
+            }
+            if own:
+                sets = ", ".join(f"{k} {v:g}" for k, v in own.items())
+                print(f"        {'':<{width}}   the {family.name} family: {sets}")
     return 0
 
 
