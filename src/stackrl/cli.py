@@ -115,7 +115,13 @@ def cmd_train(args: list[str]) -> int:
 
     import tyro
 
-    from stackrl.algos.config import Config, foreign_hint, resolve, validate
+    from stackrl.algos.config import (
+        Config,
+        foreign_hint,
+        refuse_other_families_fields,
+        resolve,
+        validate,
+    )
 
     algo, preset, rest = _split_preselectors(args)
     # Another library's name for a setting: say stackrl's (flags are fields, dashed).
@@ -139,6 +145,10 @@ def cmd_train(args: list[str]) -> int:
         ),
     )
     cfg.algo, cfg.preset = algo, preset
+    names = {f.name for f in fields(Config)}
+    given = {a[2:].split("=")[0].replace("-", "_") for a in rest if a.startswith("--")}
+    given |= {n[3:] for n in given if n.startswith("no_") and n[3:] in names}  # --no-FLAG
+    refuse_other_families_fields(cfg, given)
     validate(cfg)
     if cfg.out is None:
         cfg.out = os.path.join("runs", cfg.env, cfg.algo, f"seed-{cfg.seed}")

@@ -38,6 +38,10 @@ FAST = ["--preset", "paper", "--no-progress", "--no-tensorboard"]
         (["--actor-hidden", "1", "x"], "--actor-hidden: Could not find valid parse"),
         (["--stesp", "10"], "unrecognized options: --stesp, 10; perhaps you meant --steps"),
         (["--no-such-flag"], "unrecognized options: --no-such-flag (see stackrl train --help)"),
+        # Another family's field, even at its default, is refused (it would mean nothing).
+        (["--algo", "td3", "--alpha", "1.0"], "--alpha=1.0 is a field of the sac family"),
+        (["--algo", "sac", "--no-autotune", "--expl-noise=0.1"], "which has no --expl-noise"),
+        (["--algo", "td3", "--autotune"], "--autotune=True is a field of the sac family"),
         # SB3's, SBX's and CleanRL's names for a setting are answered with stackrl's.
         (
             ["--algo", "sac", "--ent-coef", "0.2"],
@@ -207,3 +211,8 @@ def test_another_library_s_name_is_answered_in_python_too():
     with pytest.raises(stackrl.ConfigError, match="q_lr is stackrl's critic_lr") as err:
         stackrl.make("sac", q_lr=1e-3)
     assert "\n" not in str(err.value)
+    # Another family's field, even at its default, is refused in Python too.
+    with pytest.raises(stackrl.ConfigError, match="--alpha=1.0 is a field of the sac family"):
+        stackrl.make("td3", alpha=1.0)
+    with pytest.raises(stackrl.ConfigError, match="--expl-noise=0.1 is a field of the determ"):
+        stackrl.resolve("stsac", expl_noise=0.1)

@@ -262,8 +262,25 @@ def resolve(algo: str, preset: str = "standard", **overrides: Any) -> Config:
     cfg = Config(
         algo=algo, preset=preset, **{k: v for k, v in data.items() if k not in ("algo", "preset")}
     )
+    refuse_other_families_fields(cfg, overrides)
     validate(cfg)
     return cfg
+
+
+def refuse_other_families_fields(cfg: Config, given: Any) -> None:
+    """ConfigError if a field named in ``given`` (the overrides or flags a user set, even to
+    its default) belongs to another family than ``cfg.algo``'s: it would mean nothing."""
+    for family in FAMILIES:
+        if family is cfg.family:
+            continue
+        for f in dataclasses.fields(family.fields):
+            if f.name in given:
+                flag = f"--{f.name.replace('_', '-')}"
+                raise ConfigError(
+                    f"{flag}={getattr(cfg, f.name)!r} is a field of the {family.name} family; "
+                    f"--algo={cfg.algo} is of the {cfg.family.name} family, which has no {flag} "
+                    "(leave it out)"
+                )
 
 
 # Fields a spec may not set: they say which run it is, or how it is driven, not what it is.
