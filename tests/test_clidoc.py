@@ -75,7 +75,7 @@ def test_top_level_help_lists_every_command_with_flags_it_has(capsys, monkeypatc
         assert main([name, "--help"]) == 0, name
         help_text = capsys.readouterr().out
         for flag in re.findall(r"--[a-z][a-z-]*", what):
-            assert re.search(rf"{flag}\b", help_text), (name, flag)
+            assert re.search(rf"{flag}(?![\w-])", help_text), (name, flag)
     assert "`stackrl --help`" in render() and USAGE.rstrip("\n") in render()
 
 

@@ -111,12 +111,11 @@ def _one_line(panel: str, prog: str) -> str:
 
 
 def cmd_train(args: list[str]) -> int:
-    from dataclasses import fields
-
     import tyro
 
     from stackrl.algos.config import (
         Config,
+        flag_fields,
         foreign_hint,
         refuse_other_families_fields,
         resolve,
@@ -127,7 +126,7 @@ def cmd_train(args: list[str]) -> int:
     # Another library's name for a setting: say stackrl's (flags are fields, dashed).
     for arg in rest:
         name = arg[2:].split("=")[0].replace("-", "_") if arg.startswith("--") else ""
-        if name not in {f.name for f in fields(Config)} and foreign_hint([name]):
+        if foreign_hint([name]):
             raise UsageError(
                 f"unrecognized option {arg.split('=')[0]}{foreign_hint([name])}; flags are "
                 "those fields with dashes (see stackrl train --help)"
@@ -145,10 +144,7 @@ def cmd_train(args: list[str]) -> int:
         ),
     )
     cfg.algo, cfg.preset = algo, preset
-    names = {f.name for f in fields(Config)}
-    given = {a[2:].split("=")[0].replace("-", "_") for a in rest if a.startswith("--")}
-    given |= {n[3:] for n in given if n.startswith("no_") and n[3:] in names}  # --no-FLAG
-    refuse_other_families_fields(cfg, given)
+    refuse_other_families_fields(cfg, {n: getattr(cfg, n, None) for n in flag_fields(rest)})
     validate(cfg)
     if cfg.out is None:
         cfg.out = os.path.join("runs", cfg.env, cfg.algo, f"seed-{cfg.seed}")
@@ -242,7 +238,10 @@ def cmd_list(args: list[str]) -> int:
                 if values.get(k) != v and k in values
             }
             if own:
-                sets = ", ".join(f"{k} {v:g}" for k, v in own.items())
+                sets = ", ".join(
+                    f"{k} {v:g}" if isinstance(v, float | int) else f"{k} {v}"
+                    for k, v in own.items()
+                )
                 print(f"        {'':<{width}}   the {family.name} family: {sets}")
     return 0
 

@@ -278,3 +278,25 @@ def test_two_sweeps_over_one_folder_run_each_seed_once_and_end_complete(tmp_path
         for row, ref in zip(rows, want, strict=True):
             for key in ("step", "eval_return_mean", "critic_loss", "train_episode_return"):
                 assert row[key] == ref[key], (seed, key)
+
+
+@pytest.mark.parametrize(
+    "algos, extra, needle",
+    [
+        ("td3,sac", ["--", "--expl-noise", "0.1"], "after --: --expl-noise is a field of the det"),
+        ("td3,sac", ["--", "--no-autotune"], "after --: --autotune is a field of the sac"),
+        ("td3,sac+expl_noise=0.1", [], "--expl-noise=0.1 is a field of the deterministic"),
+    ],
+)
+def test_a_sweep_refuses_another_family_s_field_before_any_run(
+    tmp_path, capsys, algos, extra, needle
+):
+    # Each run would refuse it (it means nothing to that algorithm): the sweep says so at
+    # once, with how to set it for some algorithms only, and starts nothing.
+    out = tmp_path / "sweep"
+    args = ["sweep", "--algos", algos, "--envs", "InvertedPendulum-v5", "--seeds", "0"]
+    assert main([*args, "--steps", "100", "--out", str(out), *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and "\n" not in err and not out.exists()
+    if extra:
+        assert "td3+expl_noise=0.2" in err

@@ -194,7 +194,7 @@ def test_a_checkpoint_that_cannot_be_written_is_one_line_exit_1(tmp_path, capsys
     assert main(["train", *FAST, *args, "--out", str(out)]) == 1
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith("stackrl train: error: writing the checkpoint of step 600")
-    assert "No space left on device; the previous checkpoint is intact" in err
+    assert "No space left on device; the previous checkpoint is left as it was (free the" in err
     assert [p.name for p in (out / "checkpoint").iterdir()] == ["state.npz"]
 
 

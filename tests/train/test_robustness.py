@@ -144,11 +144,11 @@ def test_a_failed_checkpoint_write_keeps_the_last_one_and_leaves_no_temporary(
         return real(src, dst)
 
     monkeypatch.setattr(os, "replace", replace)
-    message = "step 2000 .*No space left.*intact"
+    message = "step 2000 .*No space left.*left as it was"
     with pytest.raises(stackrl.CheckpointWriteError, match=message) as err:
         agent.learn()
     monkeypatch.undo()
-    assert "\n" not in str(err.value)
+    assert "\n" not in str(err.value) and err.value.errno == 28
     folder = tmp_path / "run" / "checkpoint"
     assert [p.name for p in folder.iterdir()] == ["state.npz"]
     again = fast_agent(**kw)
@@ -165,8 +165,9 @@ def test_temporaries_of_a_killed_write_are_removed_on_resume_and_nothing_else(tm
     agent.learn()
     agent.close()
     run = tmp_path / "run"
-    stale = [run / "checkpoint" / ".state.npz.k1ll3d.tmp", run / ".config.json.abc123.tmp"]
-    theirs = [run / ".notes.tmp", run / "checkpoint" / ".other.npz.x.tmp", run / "notes.txt"]
+    stale = [run / "checkpoint" / ".state.npz.k1ll3d_0.tmp", run / ".config.json.abc123xy.tmp"]
+    theirs = [run / ".notes.tmp", run / "checkpoint" / ".other.npz.abcdefgh.tmp"]
+    theirs += [run / "notes.txt", run / ".config.json.bak.tmp"]
     for path in stale + theirs:
         path.write_bytes(b"partial")
     # A refused resume (another configuration) leaves the directory as it was ...

@@ -267,17 +267,27 @@ def resolve(algo: str, preset: str = "standard", **overrides: Any) -> Config:
     return cfg
 
 
-def refuse_other_families_fields(cfg: Config, given: Any) -> None:
+def flag_fields(args: list[str]) -> set[str]:
+    """The config fields that command-line ``args`` set (``--FLAG VALUE``, ``--FLAG=VALUE``,
+    ``--no-FLAG``), whether or not they are fields."""
+    names = {f.name for f in dataclasses.fields(Config)}
+    given = {a[2:].split("=")[0].replace("-", "_") for a in args if a.startswith("--")}
+    return given | {n[3:] for n in given if n.startswith("no_") and n[3:] in names}
+
+
+def refuse_other_families_fields(cfg: Config, given: set[str] | dict[str, Any]) -> None:
     """ConfigError if a field named in ``given`` (the overrides or flags a user set, even to
-    its default) belongs to another family than ``cfg.algo``'s: it would mean nothing."""
+    its default; a dict gives their values for the message) belongs to another family than
+    ``cfg.algo``'s: it would mean nothing."""
     for family in FAMILIES:
         if family is cfg.family:
             continue
         for f in dataclasses.fields(family.fields):
             if f.name in given:
                 flag = f"--{f.name.replace('_', '-')}"
+                said = f"{flag}={given[f.name]!r}" if isinstance(given, dict) else flag
                 raise ConfigError(
-                    f"{flag}={getattr(cfg, f.name)!r} is a field of the {family.name} family; "
+                    f"{said} is a field of the {family.name} family; "
                     f"--algo={cfg.algo} is of the {cfg.family.name} family, which has no {flag} "
                     "(leave it out)"
                 )

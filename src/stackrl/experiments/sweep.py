@@ -33,7 +33,13 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from stackrl.algos.config import ConfigError, parse_algo_spec
+from stackrl.algos.config import (
+    ConfigError,
+    flag_fields,
+    parse_algo_spec,
+    refuse_other_families_fields,
+    resolve,
+)
 from stackrl.train.agent import checkpoint_path, stop_signals
 from stackrl.train.lock import (
     LOCK_NAME,
@@ -359,7 +365,17 @@ def cmd_sweep(args: list[str]) -> int:
     if not algos:
         raise ConfigError("--algos: give at least one algorithm (stackrl list)")
     for spec in algos:  # ALGO or ALGO+field=value+...; raises naming what is wrong
-        parse_algo_spec(spec)
+        algo, overrides = parse_algo_spec(spec)
+        # Each run refuses another family's field, even at its default: say so before any
+        # run starts (the rest of its configuration is checked by the run itself).
+        refuse_other_families_fields(resolve(algo, ns.preset), overrides)
+        try:
+            refuse_other_families_fields(resolve(algo, ns.preset), flag_fields(extra))
+        except ConfigError as exc:
+            raise ConfigError(
+                f"after --: {exc}; to set it for some algorithms of the sweep only, write it "
+                "in their specs (e.g. td3+expl_noise=0.2)"
+            ) from None
     envs = [e for e in ns.envs.split(",") if e]
     if not envs:
         raise ConfigError("--envs: give at least one environment id")

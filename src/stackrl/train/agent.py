@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import errno
 import functools
 import json
 import math
@@ -48,8 +49,9 @@ class TrainingDiverged(RuntimeError):
 
 
 class CheckpointWriteError(OSError):
-    """Writing a checkpoint failed (a full disk, a removed directory); the one before it is
-    left as it was, since a checkpoint is replaced only by a complete new one."""
+    """Writing a checkpoint failed (a full disk, a permission taken away; ``errno`` is the
+    cause's); the one before it is left as it was, since a checkpoint is replaced only by a
+    complete new one."""
 
 
 class TrainingInterrupted(RuntimeError):
@@ -185,6 +187,7 @@ class Agent:
         self._logs: RunLogs | None = None
         self.last_eval: tuple[float, float] | None = None
         self.rollbacks = 0
+        self._checkpoint_rollbacks = 0  # the rollbacks the resumed checkpoint had seen
         self.stop_reason: str | None = None  # set by request_stop(), cleared when honoured
         self._refresh_policy()
 
@@ -258,7 +261,8 @@ class Agent:
         ours = {"config.json", "progress.csv", "diagnostics.csv", "tb", "checkpoint", LOCK_NAME}
         # A kill during an atomic write leaves its temporary file: not the run's data.
         stale = [
-            *stale_temporaries(out, ours | {"divergence.log"}),
+            *stale_temporaries(out, {"config.json", "progress.csv", "diagnostics.csv"}),
+            *stale_temporaries(out, {"wandb_id.txt"}),
             *stale_temporaries(out / "checkpoint", {checkpoint.FILE}),
         ]
         present = {p.name for p in out.iterdir()} - {p.name for p in stale}
@@ -274,8 +278,6 @@ class Agent:
             if not ckpt.exists():
                 raise ConfigError(f"--resume: no checkpoint at {ckpt}")
             self._load_checkpoint(ckpt)
-            # A rollback after this checkpoint is replayed, and logged again, from here.
-            keep_first_lines(out / "divergence.log", self.rollbacks)
             print(f"stackrl: resuming {out} at step {self.step}", file=sys.stderr)
         elif present - {LOCK_NAME}:
             raise ConfigError(
@@ -290,6 +292,8 @@ class Agent:
             raise ConfigError(f"--out={str(out)!r} cannot be written: {exc.strerror}") from None
         for path in stale:  # under the run lock, so no other writer's
             path.unlink(missing_ok=True)
+        if resume:  # a rollback after the checkpoint is replayed, and logged again, from it
+            keep_first_lines(out / "divergence.log", self._checkpoint_rollbacks)
         self.out = out
         self._write_config()
         self._logs = RunLogs(out, self.learner.metrics, self.cfg, self.step if resume else None)
@@ -534,11 +538,14 @@ class Agent:
         try:
             checkpoint.write(path, self._snapshot(include_buffer=True))
         except OSError as exc:
-            raise CheckpointWriteError(
+            full = exc.errno in (errno.ENOSPC, errno.EDQUOT)
+            error = CheckpointWriteError(
                 f"writing the checkpoint of step {self.step} to {path} failed: "
-                f"{exc.strerror or exc}; the previous checkpoint is intact (free the space, "
-                "then --resume continues from it)"
-            ) from exc
+                f"{exc.strerror or exc}; the previous checkpoint is left as it was "
+                f"({'free the space' if full else 'fix that'}, then --resume continues from it)"
+            )
+            error.errno = exc.errno
+            raise error from exc
 
     def save(self, path: str | Path, include_buffer: bool = False) -> None:
         """Save configuration and parameters (and, optionally, the replay buffer and loop) to
@@ -593,7 +600,8 @@ class Agent:
         self.step, self.episodes = loop["step"], loop["episodes"]
         self.eval_index, self.wall_time = loop["eval_index"], loop["wall_time"]
         self._returns_since_eval = list(loop["returns_since_eval"])
-        self.rollbacks = max(self.rollbacks, loop.get("rollbacks", 0))
+        self._checkpoint_rollbacks = loop.get("rollbacks", 0)
+        self.rollbacks = max(self.rollbacks, self._checkpoint_rollbacks)
         self._acc_log, self._acc_eval, self._update_ms = (
             RunningMeans.from_state_dict(a) for a in loop["acc"]
         )

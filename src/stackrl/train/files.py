@@ -7,6 +7,7 @@ import io
 import math
 import os
 import pickle
+import re
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -36,11 +37,9 @@ def stale_temporaries(folder: Path, names: set[str]) -> list[Path]:
     them: another writer's would be in use."""
     if not Path(folder).is_dir():
         return []
-    return sorted(
-        p
-        for p in Path(folder).glob(".*.tmp")
-        if any(p.name.startswith(f".{name}.") for name in names)
-    )
+    # mkstemp's names: the prefix, 8 characters of [a-z0-9_], the suffix
+    pattern = re.compile(rf"\.({'|'.join(map(re.escape, names))})\.[a-z0-9_]{{8}}\.tmp")
+    return sorted(p for p in Path(folder).iterdir() if pattern.fullmatch(p.name) and p.is_file())
 
 
 def keep_first_lines(path: Path, n: int) -> None:
