@@ -123,14 +123,15 @@ def cmd_train(args: list[str]) -> int:
     )
 
     algo, preset, rest = _split_preselectors(args)
+    given = flag_fields(rest)
     # Another library's name for a setting: say stackrl's (flags are fields, dashed).
-    for arg in rest:
-        name = arg[2:].split("=")[0].replace("-", "_") if arg.startswith("--") else ""
-        if foreign_hint([name]):
-            raise UsageError(
-                f"unrecognized option {arg.split('=')[0]}{foreign_hint([name])}; flags are "
-                "those fields with dashes (see stackrl train --help)"
-            )
+    foreign = sorted(n for n in given if foreign_hint([n]))
+    if foreign:
+        flags = ", ".join(f"--{n.replace('_', '-')}" for n in foreign)
+        raise UsageError(
+            f"unrecognized option {flags}{foreign_hint(foreign)}; flags are those fields with "
+            "dashes (see stackrl train --help)"
+        )
     default = resolve(algo, preset)
     cfg = _tyro_cli(
         tyro,
@@ -144,7 +145,7 @@ def cmd_train(args: list[str]) -> int:
         ),
     )
     cfg.algo, cfg.preset = algo, preset
-    refuse_other_families_fields(cfg, {n: getattr(cfg, n, None) for n in flag_fields(rest)})
+    refuse_other_families_fields(cfg, {n: getattr(cfg, n, None) for n in given})
     validate(cfg)
     if cfg.out is None:
         cfg.out = os.path.join("runs", cfg.env, cfg.algo, f"seed-{cfg.seed}")

@@ -27,6 +27,12 @@ def leaves(tree):
     return [np.asarray(x) for x in jax.tree_util.tree_leaves(tree)]
 
 
+def assert_same_state(agent_a, agent_b):
+    """The same learner state (networks, optimizers, keys), bit for bit."""
+    for a, b in zip(leaves(agent_a.state), leaves(agent_b.state), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def read_rows(path):
     with open(path) as f:
         lines = f.read().strip().split("\n")

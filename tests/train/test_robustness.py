@@ -9,7 +9,7 @@ import pytest
 
 import stackrl
 from stackrl.train.agent import TrainingDiverged
-from tests.train.helpers import fast_agent, leaves, read_rows
+from tests.train.helpers import assert_same_state, fast_agent, read_rows
 
 
 def poison_next_bursts(agent, count):
@@ -118,8 +118,7 @@ def test_a_kill_after_a_rollback_replays_it_and_logs_it_once(tmp_path):
     poison_next_bursts(again, 1)  # the same divergence, replayed
     again.learn()
     assert again.rollbacks == 1 and (tmp_path / "killed" / "divergence.log").read_text() == log
-    for a, b in zip(leaves(agent.state), leaves(again.state), strict=True):
-        np.testing.assert_array_equal(a, b)
+    assert_same_state(agent, again)
 
 
 def test_a_failed_checkpoint_write_keeps_the_last_one_and_leaves_no_temporary(
@@ -155,8 +154,7 @@ def test_a_failed_checkpoint_write_keeps_the_last_one_and_leaves_no_temporary(
     again.attach(tmp_path / "run", resume=True)
     assert again.step == 1000
     again.learn()
-    for a, b in zip(leaves(straight.state), leaves(again.state), strict=True):
-        np.testing.assert_array_equal(a, b)
+    assert_same_state(straight, again)
 
 
 def test_temporaries_of_a_killed_write_are_removed_on_resume_and_nothing_else(tmp_path):

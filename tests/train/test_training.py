@@ -14,7 +14,7 @@ import pytest
 import stackrl
 from stackrl.algos.config import ALGOS, ConfigError
 from tests.train.helpers import FAST as FAST_KW
-from tests.train.helpers import fast_agent, leaves, read_rows, stop_when
+from tests.train.helpers import assert_same_state, fast_agent, leaves, read_rows, stop_when
 
 NONDETERMINISTIC = {"wall_time", "sps", "update_ms"}
 
@@ -25,12 +25,6 @@ def assert_same_rows(rows_a, rows_b):
         for k in ra:
             if k not in NONDETERMINISTIC:
                 assert ra[k] == rb[k], k
-
-
-def assert_same_state(agent_a, agent_b):
-    """The same learner state (networks, optimizers, keys), bit for bit."""
-    for a, b in zip(leaves(agent_a.state), leaves(agent_b.state), strict=True):
-        np.testing.assert_array_equal(a, b)
 
 
 def test_same_seed_same_numbers(tmp_path):

@@ -275,22 +275,29 @@ def flag_fields(args: list[str]) -> set[str]:
     return given | {n[3:] for n in given if n.startswith("no_") and n[3:] in names}
 
 
+def _other_families_fields(cfg: Config):
+    """``(family, field, flag)`` for every field of a family other than ``cfg.algo``'s."""
+    for family in FAMILIES:
+        if family is not cfg.family:
+            for f in dataclasses.fields(family.fields):
+                yield family, f, f"--{f.name.replace('_', '-')}"
+
+
+def _not_its_family(cfg: Config, family: Family, flag: str, said: str, instead: str):
+    return ConfigError(
+        f"{said} is a field of the {family.name} family; --algo={cfg.algo} is of the "
+        f"{cfg.family.name} family, which has no {flag} ({instead})"
+    )
+
+
 def refuse_other_families_fields(cfg: Config, given: set[str] | dict[str, Any]) -> None:
     """ConfigError if a field named in ``given`` (the overrides or flags a user set, even to
     its default; a dict gives their values for the message) belongs to another family than
     ``cfg.algo``'s: it would mean nothing."""
-    for family in FAMILIES:
-        if family is cfg.family:
-            continue
-        for f in dataclasses.fields(family.fields):
-            if f.name in given:
-                flag = f"--{f.name.replace('_', '-')}"
-                said = f"{flag}={given[f.name]!r}" if isinstance(given, dict) else flag
-                raise ConfigError(
-                    f"{said} is a field of the {family.name} family; "
-                    f"--algo={cfg.algo} is of the {cfg.family.name} family, which has no {flag} "
-                    "(leave it out)"
-                )
+    for family, f, flag in _other_families_fields(cfg):
+        if f.name in given:
+            said = f"{flag}={given[f.name]!r}" if isinstance(given, dict) else flag
+            raise _not_its_family(cfg, family, flag, said, "leave it out")
 
 
 # Fields a spec may not set: they say which run it is, or how it is driven, not what it is.
@@ -415,15 +422,9 @@ def validate(cfg: Config) -> None:
         raise ConfigError(
             f"--batch-size={cfg.batch_size} is larger than --buffer-size={cfg.buffer_size}"
         )
-    for family in FAMILIES:  # another family's fields are not this algorithm's
-        if family is cfg.family:
-            continue
-        for f in dataclasses.fields(family.fields):
-            if getattr(cfg, f.name) != f.default:
-                flag = f"--{f.name.replace('_', '-')}"
-                raise ConfigError(
-                    f"{flag}={getattr(cfg, f.name)!r} is a field of the {family.name} family; "
-                    f"--algo={cfg.algo} is of the {cfg.family.name} family, which has no "
-                    f"{flag} (leave it at its default, {f.default!r})"
-                )
+    for family, f, flag in _other_families_fields(cfg):  # not this algorithm's fields
+        value = getattr(cfg, f.name)
+        if value != f.default:
+            said, instead = f"{flag}={value!r}", f"leave it at its default, {f.default!r}"
+            raise _not_its_family(cfg, family, flag, said, instead)
     cfg.family.validate(cfg)

@@ -368,9 +368,10 @@ def cmd_sweep(args: list[str]) -> int:
         algo, overrides = parse_algo_spec(spec)
         # Each run refuses another family's field, even at its default: say so before any
         # run starts (the rest of its configuration is checked by the run itself).
-        refuse_other_families_fields(resolve(algo, ns.preset), overrides)
+        preset_cfg = resolve(algo, ns.preset)
+        refuse_other_families_fields(preset_cfg, overrides)
         try:
-            refuse_other_families_fields(resolve(algo, ns.preset), flag_fields(extra))
+            refuse_other_families_fields(preset_cfg, flag_fields(extra))
         except ConfigError as exc:
             raise ConfigError(
                 f"after --: {exc}; to set it for some algorithms of the sweep only, write it "

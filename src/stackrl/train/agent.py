@@ -261,8 +261,9 @@ class Agent:
         ours = {"config.json", "progress.csv", "diagnostics.csv", "tb", "checkpoint", LOCK_NAME}
         # A kill during an atomic write leaves its temporary file: not the run's data.
         stale = [
-            *stale_temporaries(out, {"config.json", "progress.csv", "diagnostics.csv"}),
-            *stale_temporaries(out, {"wandb_id.txt"}),
+            *stale_temporaries(
+                out, {"config.json", "progress.csv", "diagnostics.csv", "wandb_id.txt"}
+            ),
             *stale_temporaries(out / "checkpoint", {checkpoint.FILE}),
         ]
         present = {p.name for p in out.iterdir()} - {p.name for p in stale}
