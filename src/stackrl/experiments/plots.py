@@ -69,8 +69,9 @@ def plot_learning_curves(
         ax2.axhline(0.0, color="grey", lw=0.8)
         ax2.set_ylim(-1.05, 1.05)
         ax2.set_xlabel("environment steps")
-        ax2.set_ylabel("cos(D, ∇θJ): actor direction vs DPG gradient")
-        ax2.set_title("+1: the DPG direction, -1: against it")
+        # ∇θJ is the family's plain actor gradient: DPG's, or SAC's reparameterised one.
+        ax2.set_ylabel("cos(D, ∇θJ): actor direction vs plain actor gradient")
+        ax2.set_title("+1: the plain gradient's direction, -1: against it")
         ax2.grid(alpha=0.3)
         ax2.legend()
     return save_figure(fig, out)
