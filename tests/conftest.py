@@ -25,21 +25,6 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 os.environ.setdefault("JAX_COMPILATION_CACHE_MAX_SIZE", str(16 * 2**30))
 
-# XLA's lowest backend optimisation level for the suite and its processes: compiling is most of
-# the suite's CPU time, and the backend's optimisation a large part of each (at level 0 the TD
-# follower's dense-reference tests take 25% less CPU; docs/performance.md has the suite's).
-# What the tests check does not depend on it: a reference, a resumed run or a second sweep is
-# computed at the same level as what it is compared with. It does change the last bits of a
-# float32 sum, so the reference-run replays, which compare bit for bit with runs written under
-# the default level, run in processes of their own at that level with the caller's other flags
-# (STACKRL_TEST_CALLER_XLA_FLAGS; tests/algos/test_reference_runs.py). Elsewhere a level the
-# caller sets in XLA_FLAGS is kept.
-os.environ.setdefault("STACKRL_TEST_CALLER_XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
-if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
-    os.environ["XLA_FLAGS"] = (
-        os.environ.get("XLA_FLAGS", "") + " --xla_backend_optimization_level=0"
-    ).strip()
-
 import gymnasium as gym
 import numpy as np
 import pytest

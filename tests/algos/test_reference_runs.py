@@ -11,9 +11,6 @@ from __future__ import annotations
 
 import importlib.util
 import json
-import os
-import subprocess
-import sys
 import warnings
 from pathlib import Path
 
@@ -48,38 +45,21 @@ FOREIGN_ATOL = {
 }
 
 
-def replay(algo: str, out: Path) -> str:
-    """Run the reference settings into ``out`` in a process of its own, at XLA's default
-    optimisation as the references were written (the suite compiles at the lowest level,
-    which rounds otherwise: tests/conftest.py), with the caller's other XLA flags. Returns
-    the machine's fingerprint, taken in that process too."""
-    caller = os.environ.get("STACKRL_TEST_CALLER_XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))
-    flags = " ".join(f for f in caller.split() if "xla_backend_optimization_level" not in f)
-    cmd = [sys.executable, str(DATA / "make_reference.py"), "--replay", algo, str(out)]
-    try:
-        done = subprocess.run(
-            cmd, env={**os.environ, "XLA_FLAGS": flags}, capture_output=True, text=True,
-            timeout=600,
-        )  # fmt: skip
-    except subprocess.TimeoutExpired as e:
-        raise AssertionError(f"replay of {algo} ran past 600 s: {e.stderr!r:.2000}") from None
-    assert done.returncode == 0, (
-        f"replay of {algo} exited {done.returncode}:\n{done.stderr[-2000:]}"
-    )
-    return (out / "machine.txt").read_text()
+@pytest.fixture(scope="module")
+def machine():
+    return make_reference.machine_fingerprint()
 
 
 @pytest.mark.parametrize("algo", make_reference.PRESETS)
-def test_a_preset_replays_its_reference_run(algo, tmp_path):
+def test_a_preset_replays_its_reference_run(algo, tmp_path, machine):
     ref = json.loads((DATA / "reference" / f"{algo}.json").read_text())
     assert ref["settings"] == make_reference.SETTINGS
-    out = tmp_path / algo
-    machine = replay(algo, out)
     home = ref.get("machine") == machine  # the machine the references were written on, or alike
     cpu = ref.get("cpu", "unrecorded")
     where = "" if home else f" (another machine than the references': {cpu})"
+    agent = make_reference.run(algo, tmp_path / algo)
     for name in ("progress", "diagnostics"):
-        got = make_reference.rows(out / f"{name}.csv")
+        got = make_reference.rows(tmp_path / algo / f"{name}.csv")
         want = ref[name]
         assert [r["step"] for r in got] == [r["step"] for r in want], name
         for g, w in zip(got, want, strict=True):
@@ -102,8 +82,8 @@ def test_a_preset_replays_its_reference_run(algo, tmp_path):
             stacklevel=1,
         )
         return
-    with np.load(out / "params.npz") as got, np.load(DATA / "reference" / f"{algo}.npz") as saved:
-        params = dict(got)
+    params = make_reference.params(agent)
+    with np.load(DATA / "reference" / f"{algo}.npz") as saved:
         assert sorted(saved.files) == sorted(params)
         for key in saved.files:
             np.testing.assert_allclose(params[key], saved[key], rtol=1e-4, atol=1e-5, err_msg=key)

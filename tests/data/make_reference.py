@@ -3,8 +3,6 @@
     python tests/data/make_reference.py            # rewrite tests/data/reference/
     python tests/data/make_reference.py --format2  # also the format-2 checkpoint (once)
 
-(The test replays each reference with ``--replay ALGO OUT``, in a process of its own.)
-
 Each reference is a short paper-preset run on InvertedPendulum-v5: its progress and diagnostics
 rows (less the wall-clock columns) and its final parameters. The deterministic family's were
 first written by the code before the algorithm interface (commit 3f4e1f6), so the test shows
@@ -158,25 +156,10 @@ def params(agent) -> dict[str, np.ndarray]:
     return out
 
 
-def replay(algo: str, out: Path) -> None:
-    """Run ``algo``'s reference settings into ``out`` and add what the test compares beside
-    the run's CSVs: its final parameters (params.npz) and this machine's fingerprint
-    (machine.txt). The test runs this in a process of its own, under XLA's default
-    optimisation, as the references were written (the rest of the suite compiles at the
-    lowest level, which rounds otherwise: tests/conftest.py)."""
-    agent = run(algo, out)
-    np.savez(out / "params.npz", **params(agent))
-    (out / "machine.txt").write_text(machine_fingerprint())
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--format2", action="store_true")
-    parser.add_argument("--replay", nargs=2, metavar=("ALGO", "OUT"), help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if args.replay:
-        replay(args.replay[0], Path(args.replay[1]))
-        return
     target = HERE / "reference"
     target.mkdir(exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
