@@ -47,12 +47,28 @@ def diverged(request, tmp_path_factory):
     return out, str(info.value)
 
 
+def recorded(monkeypatch, module, name):
+    """Wrap ``module.name`` so that what it returns is kept (``main`` looks it up there)."""
+    kept, original = [], getattr(module, name)
+
+    def wrapper(*args, **kwargs):
+        kept.append(original(*args, **kwargs))
+        return kept[-1]
+
+    monkeypatch.setattr(module, name, wrapper)
+    return kept
+
+
 def test_replay_names_the_first_bad_step_and_leaves_the_run_alone(
-    diverged, load_benchmark, tmp_path, capsys
+    diverged, load_benchmark, tmp_path, capsys, monkeypatch
 ):
     replay = load_benchmark("divergence_replay")
     run, message = diverged
     before = digest(run)
+    # What the command resumed and found, checked below against the run and the burst
+    # replayed here step by step (so the resume and the search are not run a second time).
+    resumed = recorded(monkeypatch, replay, "resume_to_divergence")
+    found = recorded(monkeypatch, replay, "first_bad_step")
     assert replay.main([str(run), "--scratch", str(tmp_path / "scratch")]) == 0
     printed = capsys.readouterr().out
     assert f"resumed {run} at step 500" in printed
@@ -61,7 +77,8 @@ def test_replay_names_the_first_bad_step_and_leaves_the_run_alone(
     assert "its solve x: None" not in printed  # the learner's own solve was copied out
     assert digest(run) == before
 
-    agent, start, _, state, batches = replay.resume_to_divergence(run, tmp_path / "again")
+    assert len(resumed) == 1 and len(found) == 1 and found[0] is not None
+    agent, start, _, state, batches = resumed[0]
     if "diverged at step 600:" in message:
         # No update between the checkpoint (500) and the first burst (600): the state saved
         # before the diverging burst is the checkpoint's.
@@ -76,7 +93,7 @@ def test_replay_names_the_first_bad_step_and_leaves_the_run_alone(
 
     # The step it names is the first whose result is non-finite when the burst's steps run
     # one by one from the saved state: finite before it, non-finite after it.
-    i, *_ = replay.first_bad_step(agent, state, batches)
+    i, *_ = found[0]
     assert f"gradient step {i + 1} of the burst's 50" in printed
     with jax.enable_x64(agent.cfg.direction_dtype == "float64"):
         step = jax.jit(agent.learner._grad_step)

@@ -233,7 +233,8 @@ CASES = [
         id=_mode_id(m, n),
         marks=[],
     )
-    for m, n in [(m, B) for m in MODES] + [(MODES[0], 40), (MODES[4], 40)]
+    # B > |w| changes only the exact Gauss-Newton solve (|w| x |w| instead of B x B)
+    for m, n in [(m, B) for m in MODES] + [(MODES[0], 40)]
 ]
 
 

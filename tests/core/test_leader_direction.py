@@ -64,10 +64,19 @@ MODES = [
     ],
 ]
 BATCHES = [8, 40]  # |w| = 29: B < |w| and B > |w|
+GN_EXACT = dict(curvature="gauss-newton", solver="exact")
 
 
 def mode_id(mode):
     return "-".join(str(v) for v in mode.values())
+
+
+def by_batch(modes, at_40):
+    """Every mode at B = 8, and at B = 40 those whose code depends on B: the one branch on the
+    batch is the exact Gauss-Newton solve's choice between the B x B and |w| x |w| systems."""
+    return [pytest.param(m, 8, id=f"8-{mode_id(m)}") for m in modes] + [
+        pytest.param(m, 40, id=f"40-{mode_id(m)}") for m in at_40
+    ]
 
 
 def followers(seed, batch):
@@ -82,8 +91,7 @@ def followers(seed, batch):
     ]
 
 
-@pytest.mark.parametrize("mode", MODES, ids=mode_id)
-@pytest.mark.parametrize("batch", BATCHES)
+@pytest.mark.parametrize("mode, batch", by_batch(MODES, [GN_EXACT]))
 def test_every_mode_matches_the_dense_reference_for_both_followers(mode, batch):
     seed = BATCHES.index(batch)  # one random problem per batch size: two in all
     for name, objective, residual, theta, w in followers(seed, batch):
@@ -95,9 +103,11 @@ def test_every_mode_matches_the_dense_reference_for_both_followers(mode, batch):
             assert rel_err(got, want) < 1e-6, (name, seed, kw)
 
 
-@pytest.mark.parametrize("mode", MODES, ids=mode_id)
+@pytest.mark.parametrize("mode", [MODES[0], MODES[1], GN_EXACT], ids=mode_id)
 def test_the_paper_follower_instance_is_actor_direction(mode):
     # actor_direction (sign -1, per-sample) is the generic direction with r = Q(s, π(s)) - y.
+    # One mode per curvature: in every mode each side matches its own dense reference (above
+    # and tests/core/test_stackelberg.py), and the two references agree (the last test here).
     theta, w, obs, y = make_problem(2, batch=8)
     objective, residual = paper_functions(theta, w, obs, y)
     kw = dict(mode, block_size=2, cg_iters=4, damping=1e-3)
@@ -130,8 +140,13 @@ FACTORED = [
 ]
 
 
-@pytest.mark.parametrize("mode", FACTORED, ids=mode_id)
-@pytest.mark.parametrize("batch", BATCHES)
+# The blocks at B = 8, the exact solve at both sides of |w|, CG at B = 40.
+FACTORED_CASES = [pytest.param(m, 8, id=f"8-{mode_id(m)}") for m in FACTORED[:4]] + [
+    pytest.param(m, 40, id=f"40-{mode_id(m)}") for m in (FACTORED[0], FACTORED[4])
+]
+
+
+@pytest.mark.parametrize("mode, batch", FACTORED_CASES)
 def test_factored_td_follower_equals_the_generic_one(mode, batch):
     # Rw from per-layer factors at the buffer's actions (the learner's fast path).
     p = make_td_problem(4, batch=batch)
@@ -250,11 +265,11 @@ def test_factors_of_mixed_kinds_are_refused():
         )
 
 
-@pytest.mark.parametrize("batch", BATCHES)
-def test_relu_td_follower_hessian_shortcuts_equal_the_reference(batch):
+def test_relu_td_follower_hessian_shortcuts_equal_the_reference():
     # ReLU critic: the closed-form Hessian (exact) and the Gauss-Newton blocks of the Hessian
-    # (block, piecewise_linear) give the dense-reference Hessian direction.
-    p = make_td_problem(5, batch=batch)
+    # (block, piecewise_linear) give the dense-reference Hessian direction. The Hessian path
+    # has no branch on the batch, so one B.
+    p = make_td_problem(5, batch=8)
     objective, residual, backup = td_functions(p, q=q_fn_relu)
     for solver, block_size in [("exact", 1), ("block", 1), ("block", 3)]:
         kw = dict(curvature="hessian", solver=solver, block_size=block_size, damping=1e-3)
@@ -278,9 +293,8 @@ def test_relu_td_follower_hessian_shortcuts_equal_the_reference(batch):
 @pytest.mark.parametrize(
     "mode",
     [
+        # The TD presets' exact solve and Zheng et al.'s CG; no code branches on the size.
         dict(curvature="gauss-newton", solver="exact"),
-        dict(curvature="gauss-newton", solver="block", block_size=4),
-        dict(curvature="gauss-newton", solver="cg", cg_iters=5),
         dict(curvature="hessian", solver="exact"),
         dict(curvature="hessian", solver="cg", cg_iters=10),
     ],
@@ -393,10 +407,10 @@ def critic_leader_functions(p):
 
 
 @pytest.mark.parametrize("solver", ["exact", "block", "cg"])
-@pytest.mark.parametrize("batch", BATCHES)
-def test_critic_leader_matches_dense_reference(solver, batch):
+def test_critic_leader_matches_dense_reference(solver):
+    # The follower here is θ, so the solve is in θ and nothing depends on the batch.
     for seed in [0, 1]:
-        p = make_td_problem(seed, batch=batch)
+        p = make_td_problem(seed, batch=8)
         leader_objective, follower_loss = critic_leader_functions(p)
         kw = dict(solver=solver, block_size=3, cg_iters=6, damping=1e-2)
         got, info = jax.jit(

@@ -72,16 +72,26 @@ MODES = [
         if not (c == "hessian" and e == "batch-mean")
     ],
 ]
-# B < |w| (|w| = 29 here) and B > |w|.
-BATCHES = [8, 40]
+GN_EXACT = dict(curvature="gauss-newton", solver="exact", estimator="per-sample")
 
 
 def mode_id(mode):
     return "-".join(str(v) for v in mode.values())
 
 
-@pytest.mark.parametrize("mode", MODES, ids=mode_id)
-@pytest.mark.parametrize("batch", BATCHES)
+def by_batch(modes, at_40):
+    """Every mode at B = 8 < |w| (|w| = 29 here), and at B = 40 > |w| those whose code depends
+    on B.
+
+    The one branch on the batch in the core is the exact Gauss-Newton solve's choice between
+    the B x B and the |w| x |w| system; blocks, CG, the Hessian and the batch-mean estimator's
+    single row run the same code at any B, and B = 8 checks them."""
+    return [pytest.param(m, 8, id=f"8-{mode_id(m)}") for m in modes] + [
+        pytest.param(m, 40, id=f"40-{mode_id(m)}") for m in at_40
+    ]
+
+
+@pytest.mark.parametrize("mode, batch", by_batch(MODES, [GN_EXACT]))
 def test_property1_matches_dense_reference(mode, batch):
     # The seeds in one test, not parametrized: the second and third reuse the first's compiled
     # programs, which pytest-xdist could otherwise send to another worker to compile again.
@@ -95,8 +105,9 @@ def test_property1_matches_dense_reference(mode, batch):
             assert rel_err(got, want) < 1e-6, (seed, kw)
 
 
-@pytest.mark.parametrize("curvature", ["hessian", "gauss-newton"])
-@pytest.mark.parametrize("batch", BATCHES)
+@pytest.mark.parametrize(
+    "curvature, batch", [("hessian", 8), ("gauss-newton", 8), ("gauss-newton", 40)]
+)
 def test_property2_block_of_whole_array_and_long_cg_equal_exact(curvature, batch):
     # A critic whose parameters are one flat array: then a block of size >= |w| is all of K2.
     theta, w_tree, obs, y = make_problem(3, batch=batch)
@@ -156,8 +167,8 @@ def _mean_q(theta, w, obs):
     return jnp.mean(q_fn(w, obs, pi_fn(theta, obs)))
 
 
-@pytest.mark.parametrize("batch", BATCHES)
-def test_property4_listing_is_rescaled_dpg_and_matches_transcription(batch):
+def test_property4_listing_is_rescaled_dpg_and_matches_transcription():
+    batch = 8  # the batch-mean estimator has one row at any B
     listing = dict(
         curvature="gauss-newton",
         estimator="batch-mean",
@@ -179,8 +190,7 @@ def test_property4_listing_is_rescaled_dpg_and_matches_transcription(batch):
         assert rel_err(d, listing_transcription(q_fn, pi_fn, theta, w, obs)) < 1e-9, seed
 
 
-@pytest.mark.parametrize("solver", ["exact", "block", "cg"])
-@pytest.mark.parametrize("batch", BATCHES)
+@pytest.mark.parametrize("solver, batch", [("exact", 8), ("block", 8), ("cg", 8), ("exact", 40)])
 def test_property5_zero_residual_hessian_equals_gauss_newton(solver, batch):
     theta, w, obs, _ = make_problem(4, batch=batch)
     y = q_fn(w, obs, pi_fn(theta, obs))  # residuals exactly zero
@@ -196,14 +206,12 @@ def test_property5_zero_residual_hessian_equals_gauss_newton(solver, batch):
 
 
 PAPER_MODES = [
+    # No code branches on the network's size, so the small problems above check the other
+    # modes; these are the presets' own (the diagonal, the exact solve, CG) and the Hessian.
     dict(curvature="gauss-newton", solver="block", block_size=1),
-    dict(curvature="gauss-newton", solver="block", block_size=4),
     dict(curvature="gauss-newton", solver="exact"),
     dict(curvature="gauss-newton", solver="cg", cg_iters=5),
-    dict(curvature="gauss-newton", estimator="batch-mean", solver="block", sign=1.0),
     dict(curvature="hessian", solver="exact"),
-    dict(curvature="hessian", solver="block", block_size=1),
-    dict(curvature="hessian", solver="cg", cg_iters=5),
 ]
 
 
@@ -288,10 +296,13 @@ FACTORED = [
     dict(solver=solver, block_size=o)
     for solver, o in [("exact", 1), ("block", 1), ("block", 2), ("block", 3), ("cg", 1)]
 ]
+# The blocks at B = 8, the exact solve at both sides of |w|, CG at B = 40.
+FACTORED_CASES = [pytest.param(m, 8, id=f"8-{mode_id(m)}") for m in FACTORED[:4]] + [
+    pytest.param(m, 40, id=f"40-{mode_id(m)}") for m in (FACTORED[0], FACTORED[4])
+]
 
 
-@pytest.mark.parametrize("mode", FACTORED, ids=mode_id)
-@pytest.mark.parametrize("batch", BATCHES)
+@pytest.mark.parametrize("mode, batch", FACTORED_CASES)
 def test_factored_gauss_newton_matches_dense_reference(mode, batch):
     # The per-layer path (q_taps): exact through B x B or |w| x |w|, blocks inside a row of a
     # kernel (2 divides the 4 hidden units) and across rows (3 does not), CG.

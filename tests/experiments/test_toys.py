@@ -296,11 +296,17 @@ def test_cli_toy_method_list_with_the_listing(tmp_path, capsys):
 def test_cli_toy_rate(tmp_path, capsys, monkeypatch):
     # The command's wiring and files, for two of the three methods; every method's analysis is
     # test_rate_analysis_at_the_optima's (the third method was about 40% of this test's time).
-    monkeypatch.setattr(toys, "METHODS", ("ddpg", "fsddpg"))
+    # The rate table and the plot read the name each module bound at import.
+    from stackrl.experiments.toys import plots, rates
+
+    for module in (rates, plots):
+        monkeypatch.setattr(module, "METHODS", ("ddpg", "fsddpg"))
     assert main(["toy-rate", "--example", "2", "--out", str(tmp_path)]) == 0
     text = capsys.readouterr().out
     assert "1-v/2psi" in text and "fsddpg" in text
     assert (tmp_path / "rates.csv").exists() and (tmp_path / "local_rate.png").exists()
+    with open(tmp_path / "rates.csv") as f:
+        assert {row["method"] for row in csv.DictReader(f)} == {"ddpg", "fsddpg"}
 
 
 @pytest.mark.parametrize(

@@ -200,13 +200,13 @@ def _train_cmd(out, steps, algo="td3"):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("algo", ["td3", "sac"])
-def test_kills_and_stops_at_random_moments_then_resume_ends_like_an_uninterrupted_run(
-    tmp_path, algo
-):
+def test_kills_and_stops_at_random_moments_then_resume_ends_like_an_uninterrupted_run(tmp_path):
     """SIGKILL loses what followed the last checkpoint; SIGTERM and SIGINT stop the run at the
     end of its current step with a checkpoint saved there (exit 143 and 130). Either way the
-    resumed run ends as the uninterrupted one does."""
+    resumed run ends as the uninterrupted one does. The signals' handling is the loop's, the
+    same for every family; the SAC family's state through a stop and a resume is
+    tests/train/test_training.py's (request_stop, resume)."""
+    algo = "td3"
     import random
     import re
     import signal
@@ -233,9 +233,9 @@ def test_kills_and_stops_at_random_moments_then_resume_ends_like_an_uninterrupte
     rng = random.Random(1234)
     # An attempt waits for `wanted` rows (500 steps each), then a random time that never runs
     # past the next row, so it moves the run on by at most three rows (a SIGKILL's wanted is
-    # at most two ahead): the first four signals come by row 10 of 11, while the run still
+    # at most two ahead): the four signals come by row 10 of 11, while the run still
     # trains, however fast the machine (a stop at the last step would be no stop).
-    plan = [signal.SIGTERM, signal.SIGKILL, signal.SIGINT, signal.SIGKILL, signal.SIGKILL]
+    plan = [signal.SIGTERM, signal.SIGKILL, signal.SIGINT, signal.SIGKILL]
     sent = []
     for _ in range(12):
         cmd = _train_cmd(out, steps, algo) + (["--resume"] if out.exists() else [])
@@ -278,14 +278,12 @@ def test_kills_and_stops_at_random_moments_then_resume_ends_like_an_uninterrupte
         _, err = proc.communicate(timeout=300)
         assert proc.returncode == 0, err.decode()
         break
-    assert sent[:4] == plan[:4], sent
+    assert sent == plan, sent
     rows = read_rows(out / "progress.csv")
     assert [int(r["step"]) for r in rows] == list(range(500, steps + 1, 500))
     want = read_rows(straight / "progress.csv")
     for got, ref in zip(rows, want, strict=True):
-        keys = ["eval_return_mean", "critic_loss", "actor_objective"]
-        keys += ["alpha", "entropy"] if algo == "sac" else []
-        for key in keys:
+        for key in ["eval_return_mean", "critic_loss", "actor_objective"]:
             assert got[key] == ref[key], (got["step"], key)
 
 

@@ -259,16 +259,19 @@ def test_a_checkpoint_older_than_a_field_resumes_only_with_its_default(tmp_path)
     assert_same_state(first, second)
 
 
-def test_request_stop_saves_at_that_step_and_resuming_there_is_the_straight_run(tmp_path):
+# Both families (SAC's temperature and its Adam state go through the checkpoint); the
+# command line's signals are tests/train/test_robustness.py's, on one family.
+@pytest.mark.parametrize("algo", ["fstd3", "sac"])
+def test_request_stop_saves_at_that_step_and_resuming_there_is_the_straight_run(tmp_path, algo):
     """What SIGINT/SIGTERM do on the command line: stop after the current step, wherever it
     falls (here mid-episode, between update bursts and between evaluations, with a replay
     buffer that has wrapped around), with a checkpoint saved there, from which the run goes on
     as if never stopped: the same state, progress rows and diagnostics rows."""
     kw = dict(seed=2, steps=3000, eval_every=1000, buffer_size=700)
-    straight = fast_agent("fstd3", **kw)
+    straight = fast_agent(algo, **kw)
     straight.attach(tmp_path / "straight")
     straight.learn()
-    first = fast_agent("fstd3", **kw)
+    first = fast_agent(algo, **kw)
     first.attach(tmp_path / "stopped")
     stop_when(first, lambda agent, _: agent.step == 1732)  # during step 1733
     with pytest.raises(stackrl.TrainingInterrupted, match="stopped by a test at step 1733"):
@@ -276,7 +279,7 @@ def test_request_stop_saves_at_that_step_and_resuming_there_is_the_straight_run(
     assert first.step == 1733 and first.obs is not None  # mid-episode
     assert first.buffer.size == 700 and first.buffer.ptr == 1733 % 700  # wrapped twice
     assert [r["step"] for r in read_rows(tmp_path / "stopped" / "progress.csv")] == ["1000"]
-    second = fast_agent("fstd3", **kw)
+    second = fast_agent(algo, **kw)
     second.attach(tmp_path / "stopped", resume=True)
     assert second.step == 1733
     second.learn()
@@ -290,6 +293,8 @@ def test_request_stop_saves_at_that_step_and_resuming_there_is_the_straight_run(
     assert [r["step"] for r in diag[1]] == [r["step"] for r in diag[0]]
     assert {"1500", "2000"} <= {r["step"] for r in diag[1]}
     assert_same_rows(*diag)
+    if algo != "fstd3":
+        return
     # Without a run directory nothing is saved; a stop asked for before learn() is honoured
     # after its first step, and once honoured it is forgotten.
     free = fast_agent("td3", seed=0, steps=600)
