@@ -233,7 +233,8 @@ CASES = [
         id=_mode_id(m, n),
         marks=[],
     )
-    # B > |w| changes only the exact Gauss-Newton solve (|w| x |w| instead of B x B)
+    # 2B > |w| (|w| = 72) changes only the exact Gauss-Newton solve (|w| x |w| instead of
+    # two B x B blocks)
     for m, n in [(m, B) for m in MODES] + [(MODES[0], 40)]
 ]
 

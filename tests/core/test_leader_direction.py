@@ -267,8 +267,8 @@ def test_factors_of_mixed_kinds_are_refused():
 
 def test_relu_td_follower_hessian_shortcuts_equal_the_reference():
     # ReLU critic: the closed-form Hessian (exact) and the Gauss-Newton blocks of the Hessian
-    # (block, piecewise_linear) give the dense-reference Hessian direction. The Hessian path
-    # has no branch on the batch, so one B.
+    # (block, piecewise_linear) give the dense-reference Hessian direction. The Hessian's
+    # solves have no branch on the batch, so one B.
     p = make_td_problem(5, batch=8)
     objective, residual, backup = td_functions(p, q=q_fn_relu)
     for solver, block_size in [("exact", 1), ("block", 1), ("block", 3)]:
@@ -293,7 +293,8 @@ def test_relu_td_follower_hessian_shortcuts_equal_the_reference():
 @pytest.mark.parametrize(
     "mode",
     [
-        # The TD presets' exact solve and Zheng et al.'s CG; no code branches on the size.
+        # The TD presets' exact solve, the exact Hessian and Zheng et al.'s CG. The one branch
+        # on sizes (B against |w|) takes the same side here (B = 100, |w| = 673) as at B = 8.
         dict(curvature="gauss-newton", solver="exact"),
         dict(curvature="hessian", solver="exact"),
         dict(curvature="hessian", solver="cg", cg_iters=10),

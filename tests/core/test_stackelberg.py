@@ -106,7 +106,9 @@ def test_property1_matches_dense_reference(mode, batch):
 
 
 @pytest.mark.parametrize(
-    "curvature, batch", [("hessian", 8), ("gauss-newton", 8), ("gauss-newton", 40)]
+    "curvature, batch",
+    [("hessian", 8), ("gauss-newton", 8), ("gauss-newton", 40)],
+    ids=["8-hessian", "8-gauss-newton", "40-gauss-newton"],
 )
 def test_property2_block_of_whole_array_and_long_cg_equal_exact(curvature, batch):
     # A critic whose parameters are one flat array: then a block of size >= |w| is all of K2.
@@ -190,7 +192,11 @@ def test_property4_listing_is_rescaled_dpg_and_matches_transcription():
         assert rel_err(d, listing_transcription(q_fn, pi_fn, theta, w, obs)) < 1e-9, seed
 
 
-@pytest.mark.parametrize("solver, batch", [("exact", 8), ("block", 8), ("cg", 8), ("exact", 40)])
+@pytest.mark.parametrize(
+    "solver, batch",
+    [("exact", 8), ("block", 8), ("cg", 8), ("exact", 40)],
+    ids=["8-exact", "8-block", "8-cg", "40-exact"],
+)
 def test_property5_zero_residual_hessian_equals_gauss_newton(solver, batch):
     theta, w, obs, _ = make_problem(4, batch=batch)
     y = q_fn(w, obs, pi_fn(theta, obs))  # residuals exactly zero
@@ -206,12 +212,16 @@ def test_property5_zero_residual_hessian_equals_gauss_newton(solver, batch):
 
 
 PAPER_MODES = [
-    # No code branches on the network's size, so the small problems above check the other
-    # modes; these are the presets' own (the diagonal, the exact solve, CG) and the Hessian.
+    # The paper-follower presets' modes and the exact Gauss-Newton solve. The one branch on
+    # sizes (B against |w|) takes the same side here (B = 100, |w| = 673) as at B = 8, so the
+    # small problems above check the other modes (blocks of 4, say).
     dict(curvature="gauss-newton", solver="block", block_size=1),
     dict(curvature="gauss-newton", solver="exact"),
     dict(curvature="gauss-newton", solver="cg", cg_iters=5),
+    dict(curvature="gauss-newton", estimator="batch-mean", solver="block", sign=1.0),
     dict(curvature="hessian", solver="exact"),
+    dict(curvature="hessian", solver="block", block_size=1),
+    dict(curvature="hessian", solver="cg", cg_iters=5),
 ]
 
 

@@ -188,11 +188,11 @@ def test_rollbacks_are_bounded(tmp_path):
     assert agent.rollbacks == 2
 
 
-def _train_cmd(out, steps, algo="td3"):
+def _train_cmd(out, steps):
     import sys
 
     return [
-        sys.executable, "-m", "stackrl.cli", "train", "--algo", algo, "--preset", "paper",
+        sys.executable, "-m", "stackrl.cli", "train", "--algo", "td3", "--preset", "paper",
         "--steps", str(steps), "--start-steps", "500", "--update-after", "500",
         "--eval-every", "500", "--eval-episodes", "1", "--no-progress", "--no-tensorboard",
         "--seed", "5", "--out", str(out),
@@ -206,7 +206,6 @@ def test_kills_and_stops_at_random_moments_then_resume_ends_like_an_uninterrupte
     resumed run ends as the uninterrupted one does. The signals' handling is the loop's, the
     same for every family; the SAC family's state through a stop and a resume is
     tests/train/test_training.py's (request_stop, resume)."""
-    algo = "td3"
     import random
     import re
     import signal
@@ -220,7 +219,7 @@ def test_kills_and_stops_at_random_moments_then_resume_ends_like_an_uninterrupte
     # 11 rows of 500 steps: room for the worst case of the plan below (see `wanted`).
     steps = 5500
     straight = tmp_path / "straight"
-    subprocess.run(_train_cmd(straight, steps, algo), check=True, capture_output=True, timeout=300)
+    subprocess.run(_train_cmd(straight, steps), check=True, capture_output=True, timeout=300)
 
     out = tmp_path / "killed"
 
@@ -238,7 +237,7 @@ def test_kills_and_stops_at_random_moments_then_resume_ends_like_an_uninterrupte
     plan = [signal.SIGTERM, signal.SIGKILL, signal.SIGINT, signal.SIGKILL]
     sent = []
     for _ in range(12):
-        cmd = _train_cmd(out, steps, algo) + (["--resume"] if out.exists() else [])
+        cmd = _train_cmd(out, steps) + (["--resume"] if out.exists() else [])
         before = rows_written()
         # SIGINT as a terminal gives it: a suite started in the background (`make test &`)
         # hands its children SIGINT ignored, which `stackrl train` then leaves ignored.
