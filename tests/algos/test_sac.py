@@ -233,9 +233,7 @@ CASES = [
         id=_mode_id(m, n),
         marks=[],
     )
-    # 2B > |w| (|w| = 72) changes only the exact Gauss-Newton solve (|w| x |w| instead of
-    # two B x B blocks)
-    for m, n in [(m, B) for m in MODES] + [(MODES[0], 40)]
+    for m, n in [(m, B) for m in MODES] + [(MODES[0], 40), (MODES[4], 40)]
 ]
 
 

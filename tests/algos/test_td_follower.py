@@ -62,9 +62,12 @@ MODES = [
 
 
 # TD3's backup (twin targets, smoothing, clip) in every mode at B < |w|; DDPG's at B > |w|
-# (|w| = 43) in the mode whose solve changes with it (exact Gauss-Newton: |w| x |w| instead of
-# B x B; no other code branches on the batch, tests/core/test_stackelberg.py).
-CASES = [("std3-td", B, mode) for mode in MODES] + [("sddpg-td", 60, MODES[0])]
+# (|w| = 43) in the modes whose solve changes with it (exact: |w| x |w| instead of B x B).
+CASES = [("std3-td", B, mode) for mode in MODES] + [
+    ("sddpg-td", 60, MODES[0]),
+    ("sddpg-td", 60, MODES[2]),
+    ("sddpg-td", 60, MODES[4]),
+]
 
 
 @pytest.mark.parametrize(
@@ -157,14 +160,8 @@ def test_the_critic_step_uses_the_configured_backup_actor(backup_actor):
     )
 
 
-@pytest.mark.parametrize(
-    "solver, twin",
-    # The preset's CG with one critic, and the exact solve with twin critics: the gradient's
-    # code has no branch on the solver (the core's are checked in tests/core), and each
-    # number of critics and each solver is met once.
-    [("cg", False), ("exact", True)],
-    ids=["cg-one-critic", "exact-twin-critics"],
-)
+@pytest.mark.parametrize("twin", [False, True], ids=["one-critic", "twin-critics"])
+@pytest.mark.parametrize("solver", ["exact", "cg"])
 def test_critic_leader_gradient_is_the_dense_reference(solver, twin):
     # The critic's step with the actor as best-responding follower: its descent gradient is
     # -D = ∇wL_q - (∂²L_π/∂w∂θ)(∂²L_π/∂θ² + λI)^-1 ∇θL_q, L_π = -J (Zheng et al.'s qleader);

@@ -293,9 +293,9 @@ def test_relu_td_follower_hessian_shortcuts_equal_the_reference():
 @pytest.mark.parametrize(
     "mode",
     [
-        # The TD presets' exact solve, the exact Hessian and Zheng et al.'s CG. The one branch
-        # on sizes (B against |w|) takes the same side here (B = 100, |w| = 673) as at B = 8.
         dict(curvature="gauss-newton", solver="exact"),
+        dict(curvature="gauss-newton", solver="block", block_size=4),
+        dict(curvature="gauss-newton", solver="cg", cg_iters=5),
         dict(curvature="hessian", solver="exact"),
         dict(curvature="hessian", solver="cg", cg_iters=10),
     ],

@@ -192,11 +192,8 @@ def test_property4_listing_is_rescaled_dpg_and_matches_transcription():
         assert rel_err(d, listing_transcription(q_fn, pi_fn, theta, w, obs)) < 1e-9, seed
 
 
-@pytest.mark.parametrize(
-    "solver, batch",
-    [("exact", 8), ("block", 8), ("cg", 8), ("exact", 40)],
-    ids=["8-exact", "8-block", "8-cg", "40-exact"],
-)
+@pytest.mark.parametrize("solver", ["exact", "block", "cg"])
+@pytest.mark.parametrize("batch", [8, 40])
 def test_property5_zero_residual_hessian_equals_gauss_newton(solver, batch):
     theta, w, obs, _ = make_problem(4, batch=batch)
     y = q_fn(w, obs, pi_fn(theta, obs))  # residuals exactly zero
