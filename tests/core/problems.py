@@ -155,3 +155,19 @@ def paper_functions(theta, w, obs, targets, q=q_fn):
         return q(w, obs, pi_fn(theta, obs)) - targets
 
     return objective, residual
+
+
+def mode_id(mode):
+    return "-".join(str(v) for v in mode.values())
+
+
+def by_batch(modes, at_40):
+    """pytest params: every mode at B = 8 < |w| (|w| = 29 in these problems), and at B = 40 > |w|
+    the modes ``at_40``. The one branch on the batch in the core is the exact Gauss-Newton
+    solve's choice between the B x B and the |w| x |w| system; blocks, CG, the Hessian and the
+    batch-mean estimator's single row run the same code at any B, and B = 8 checks them."""
+    import pytest
+
+    return [pytest.param(m, 8, id=f"8-{mode_id(m)}") for m in modes] + [
+        pytest.param(m, 40, id=f"40-{mode_id(m)}") for m in at_40
+    ]

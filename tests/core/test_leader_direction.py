@@ -13,8 +13,10 @@ from jax.flatten_util import ravel_pytree
 
 from stackrl.core import stackelberg
 from tests.core.problems import (
+    by_batch,
     make_problem,
     make_td_problem,
+    mode_id,
     n_params,
     paper_functions,
     pi_fn,
@@ -65,18 +67,6 @@ MODES = [
 ]
 BATCHES = [8, 40]  # |w| = 29: B < |w| and B > |w|
 GN_EXACT = dict(curvature="gauss-newton", solver="exact")
-
-
-def mode_id(mode):
-    return "-".join(str(v) for v in mode.values())
-
-
-def by_batch(modes, at_40):
-    """Every mode at B = 8, and at B = 40 those whose code depends on B: the one branch on the
-    batch is the exact Gauss-Newton solve's choice between the B x B and |w| x |w| systems."""
-    return [pytest.param(m, 8, id=f"8-{mode_id(m)}") for m in modes] + [
-        pytest.param(m, 40, id=f"40-{mode_id(m)}") for m in at_40
-    ]
 
 
 def followers(seed, batch):
@@ -141,9 +131,7 @@ FACTORED = [
 
 
 # The blocks at B = 8, the exact solve at both sides of |w|, CG at B = 40.
-FACTORED_CASES = [pytest.param(m, 8, id=f"8-{mode_id(m)}") for m in FACTORED[:4]] + [
-    pytest.param(m, 40, id=f"40-{mode_id(m)}") for m in (FACTORED[0], FACTORED[4])
-]
+FACTORED_CASES = by_batch(FACTORED[:4], [FACTORED[0], FACTORED[4]])
 
 
 @pytest.mark.parametrize("mode, batch", FACTORED_CASES)

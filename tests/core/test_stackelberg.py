@@ -13,8 +13,10 @@ from jax.flatten_util import ravel_pytree
 
 from stackrl.core import stackelberg
 from tests.core.problems import (
+    by_batch,
     equations,
     make_problem,
+    mode_id,
     n_params,
     pi_fn,
     q_fn,
@@ -73,22 +75,6 @@ MODES = [
     ],
 ]
 GN_EXACT = dict(curvature="gauss-newton", solver="exact", estimator="per-sample")
-
-
-def mode_id(mode):
-    return "-".join(str(v) for v in mode.values())
-
-
-def by_batch(modes, at_40):
-    """Every mode at B = 8 < |w| (|w| = 29 here), and at B = 40 > |w| those whose code depends
-    on B.
-
-    The one branch on the batch in the core is the exact Gauss-Newton solve's choice between
-    the B x B and the |w| x |w| system; blocks, CG, the Hessian and the batch-mean estimator's
-    single row run the same code at any B, and B = 8 checks them."""
-    return [pytest.param(m, 8, id=f"8-{mode_id(m)}") for m in modes] + [
-        pytest.param(m, 40, id=f"40-{mode_id(m)}") for m in at_40
-    ]
 
 
 @pytest.mark.parametrize("mode, batch", by_batch(MODES, [GN_EXACT]))
@@ -304,9 +290,7 @@ FACTORED = [
     for solver, o in [("exact", 1), ("block", 1), ("block", 2), ("block", 3), ("cg", 1)]
 ]
 # The blocks at B = 8, the exact solve at both sides of |w|, CG at B = 40.
-FACTORED_CASES = [pytest.param(m, 8, id=f"8-{mode_id(m)}") for m in FACTORED[:4]] + [
-    pytest.param(m, 40, id=f"40-{mode_id(m)}") for m in (FACTORED[0], FACTORED[4])
-]
+FACTORED_CASES = by_batch(FACTORED[:4], [FACTORED[0], FACTORED[4]])
 
 
 @pytest.mark.parametrize("mode, batch", FACTORED_CASES)
